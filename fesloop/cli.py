@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("report", "metrics (JSON) and figures (PNG) of a recorded session or a CSV trial"),
     "animate": ("animate", "a stick-figure animation (GIF/MP4) of a recorded session or a CSV trial"),
     "tune": ("tune", "linearise the plant and propose PID gains (python-control)"),
+    "discover": ("discover", "find the effect a subject model is missing from measured trials, add it, show the gap"),
 }
 
 

@@ -1,0 +1,212 @@
+"""Fitting a `ModelSpace` to trials by simulation error, and its held-out error.
+
+The residual is simulated minus measured hip and knee angle (rad) at every sample of every
+trial, pooled: the quantity the gap is measured in. `fit_space` minimises it with
+`scipy.optimize.least_squares` (trust-region reflective, within the parameters' bounds), with a
+forward-difference Jacobian whose columns are simulated together on every core.
+
+Held-out error (`heldout_residuals`): leave one trial out. Refitting the model once per trial
+would cost a whole fit per trial and candidate; instead each fold takes one regularised
+Gauss-Newton step from the full fit with that trial's rows removed, and the left-out trial is
+then simulated in full at the fold's parameters. The step is regularised towards the nested
+null (the candidate's switches off, the rest at the previous model): a parameter that only the
+left-out trial determines goes back to where it was, so a trial cannot vouch for an effect fitted
+to itself. `tests/test_discover.py` compares this with true refits.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fesloop.analysis.discover.engine import Engine, PreparedTrial
+from fesloop.analysis.discover.space import ModelSpace
+from fesloop.analysis.discover.statistics import effective_samples
+from fesloop.analysis.identify.estimate import covariance_from_jacobian
+
+__all__ = ["Fit", "fit_space", "fit_statistics", "residuals_at", "heldout_residuals"]
+
+_DIVERGED = 1.0  # rad: the residual of a sample whose simulation went non-finite
+_PRIOR_WEIGHT = 1e-4  # fold regularisation, relative to the full data's curvature per parameter; 1e-2
+# pulled correlated pairs (fatigue rate and strength) far off: their joint curvature is far below the diagonal
+
+
+def residuals_at(engine: Engine, space: ModelSpace, values, trials: list[PreparedTrial]) -> list[np.ndarray]:
+    """Simulated minus measured angles (n, 2) rad of each trial at `values`."""
+    simulated = engine.run((space, values, trial) for trial in trials)
+    out = []
+    for trial, angles in zip(trials, simulated):
+        r = angles - trial.measured
+        r[~np.isfinite(r)] = _DIVERGED
+        out.append(r)
+    return out
+
+
+def _flat(residuals: list[np.ndarray]) -> np.ndarray:
+    return np.concatenate([r.ravel() for r in residuals])
+
+
+def _steps(space: ModelSpace, values: np.ndarray) -> np.ndarray:
+    """Forward-difference steps, pointing inwards at an upper bound."""
+    span = space.upper - space.lower
+    h = 1e-6 * np.maximum(np.abs(values), 1e-2 * span)
+    return np.where(values + h > space.upper, -h, h)
+
+
+def jacobian(engine: Engine, space: ModelSpace, values, trials, base: np.ndarray) -> np.ndarray:
+    """d(residual)/d(values) (N, p) by forward differences, all columns simulated at once."""
+    values = np.asarray(values, dtype=float)
+    steps = _steps(space, values)
+    jobs = []
+    for i in range(values.size):
+        shifted = values.copy()
+        shifted[i] += steps[i]
+        jobs.extend((space, shifted, trial) for trial in trials)
+    simulated = engine.run(jobs)
+    columns = []
+    for i in range(values.size):
+        angles = simulated[i * len(trials):(i + 1) * len(trials)]
+        shifted = np.concatenate([(a - t.measured).ravel() for a, t in zip(angles, trials)])
+        shifted[~np.isfinite(shifted)] = _DIVERGED
+        columns.append((shifted - base) / steps[i])
+    return np.column_stack(columns) if columns else np.zeros((base.size, 0))
+
+
+@dataclass
+class Fit:
+    """A fitted `ModelSpace`. residuals: per trial (n, 2) rad; jacobian (N, p) stacked in trial
+    order; covariance (p, p) widened for autocorrelation (N / n_eff)."""
+
+    space: ModelSpace
+    values: np.ndarray
+    residuals: list[np.ndarray]
+    jacobian: np.ndarray
+    effective_n: float
+    covariance: np.ndarray
+    seconds: float
+    evaluations: int
+    heldout: list[np.ndarray] | None = field(default=None)
+
+    @property
+    def sse(self) -> float:
+        return float(sum(np.sum(r ** 2) for r in self.residuals))
+
+    @property
+    def samples(self) -> int:
+        return int(sum(r.size for r in self.residuals))
+
+    @property
+    def rms_deg(self) -> float:
+        return float(np.degrees(np.sqrt(self.sse / self.samples)))
+
+    @property
+    def heldout_sse(self) -> float:
+        return float(sum(np.sum(r ** 2) for r in self.heldout))
+
+    @property
+    def heldout_rms_deg(self) -> float:
+        return float(np.degrees(np.sqrt(self.heldout_sse / self.samples)))
+
+    def value(self, name: str) -> float:
+        return float(self.values[self.space.index(name)])
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(zip(self.space.names, (float(v) for v in self.values)))
+
+    def stderr(self) -> np.ndarray:
+        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, np.inf))
+
+    def intervals(self, z: float = 1.96) -> np.ndarray:
+        """(p, 2) 95 % Wald intervals, clipped to the bounds."""
+        half = z * self.stderr()
+        return np.column_stack([np.maximum(self.values - half, self.space.lower),
+                                np.minimum(self.values + half, self.space.upper)])
+
+
+def fit_statistics(space, residuals, jac) -> tuple[float, np.ndarray]:
+    stacked = np.vstack(residuals)
+    effective_n = max(effective_samples(stacked), float(len(space.parameters) + 1))
+    if jac.shape[1] == 0:
+        return effective_n, np.zeros((0, 0))
+    flat = _flat(residuals)
+    covariance, _ = covariance_from_jacobian(jac, flat)
+    covariance = covariance * (flat.size / effective_n)
+    return effective_n, covariance
+
+
+def fit_space(engine: Engine, space: ModelSpace, trials: list[PreparedTrial], start=None, *,
+              max_iterations: int = 30) -> Fit:
+    """Least squares of the simulation error over `trials` from `start` (default: space.start)."""
+    from scipy import optimize
+
+    began = time.perf_counter()
+    start = space.start if start is None else np.asarray(start, dtype=float)
+    lower, upper = space.lower, space.upper
+    span = upper - lower
+    start = np.clip(start, lower + 1e-9 * span, upper - 1e-9 * span)
+    evaluations = 0
+    cache: dict[bytes, np.ndarray] = {}
+
+    def residual(values):
+        nonlocal evaluations
+        evaluations += 1
+        flat = _flat(residuals_at(engine, space, values, trials))
+        cache.clear()
+        cache[values.tobytes()] = flat
+        return flat
+
+    def jac(values):
+        base = cache.get(values.tobytes())
+        if base is None:
+            base = residual(values)
+        return jacobian(engine, space, values, trials, base)
+
+    if len(space.parameters):
+        result = optimize.least_squares(residual, start, jac=jac, bounds=(lower, upper), x_scale="jac",
+                                        method="trf", xtol=1e-8, ftol=1e-8, gtol=1e-8, max_nfev=max_iterations)
+        values = result.x
+    else:
+        values = start
+    residuals = residuals_at(engine, space, values, trials)
+    jac_final = jacobian(engine, space, values, trials, _flat(residuals))
+    effective_n, covariance = fit_statistics(space, residuals, jac_final)
+    return Fit(space=space, values=values, residuals=residuals, jacobian=jac_final, effective_n=effective_n,
+               covariance=covariance, seconds=time.perf_counter() - began, evaluations=evaluations + 1)
+
+
+def heldout_residuals(engine: Engine, fit: Fit, trials: list[PreparedTrial], prior: np.ndarray) -> list[np.ndarray]:
+    """Leave-one-trial-out residuals (n, 2) of each trial (see the module's docstring).
+
+    prior (p,): where a parameter goes when only the left-out trial determines it.
+    """
+    values = fit.values
+    if values.size == 0 or len(trials) < 2:
+        return [r.copy() for r in fit.residuals]
+    jac = fit.jacobian
+    flat = _flat(fit.residuals)
+    bounds = np.cumsum([0] + [r.size for r in fit.residuals])
+    curvature = jac.T @ jac
+    gradient = jac.T @ flat
+    scale = np.maximum(np.diag(curvature), 1e-12 * max(float(np.max(np.diag(curvature))), 1e-300))
+    damping = _PRIOR_WEIGHT * np.diag(scale)
+    jobs = []
+    for k, trial in enumerate(trials):
+        rows = slice(bounds[k], bounds[k + 1])
+        jac_k, r_k = jac[rows], flat[rows]
+        curvature_rest = curvature - jac_k.T @ jac_k + damping
+        gradient_rest = gradient - jac_k.T @ r_k + damping @ (values - prior)
+        try:
+            step = -np.linalg.solve(curvature_rest, gradient_rest)
+        except np.linalg.LinAlgError:
+            step = -np.linalg.lstsq(curvature_rest, gradient_rest, rcond=None)[0]
+        fold = np.clip(values + step, fit.space.lower, fit.space.upper)
+        jobs.append((fit.space, fold, trial))
+    simulated = engine.run(jobs)
+    out = []
+    for trial, angles in zip(trials, simulated):
+        r = angles - trial.measured
+        r[~np.isfinite(r)] = _DIVERGED
+        out.append(r)
+    return out
