@@ -1,9 +1,19 @@
 """Every node's Zenoh session: its declared inputs and outputs, an inbox, its liveliness.
 
 A node declares, when it is built, the topics it publishes and the topics it reads (Drake's
-ports); the rest of the system sees it only through those topics. Zenoh callbacks do one thing:
-hand (topic, payload, receive time) to the node's own thread through one FIFO inbox. No logic
-and no Zenoh call ever runs inside a callback.
+ports); the rest of the system sees it only through those topics. A topic is read one of three
+ways, chosen when the node is built:
+
+- ``subscribes``: Zenoh callbacks do one thing, hand (topic, payload, receive time) to the
+  node's own thread through one FIFO inbox, which the loop waits on (`receive`). No logic and no
+  Zenoh call ever runs inside a callback.
+- ``batched``: samples wait in a Zenoh (Rust) FIFO channel, with no Python and no GIL per
+  sample until the loop takes them all at once (`drain`); the receive time is the Zenoh
+  timestamp put on each sample as it arrives (timestamping is switched on for such a node).
+  For a reader that wants throughput, not wake-ups: the recorder.
+- ``consults``: a Zenoh ring channel of one keeps only the newest sample, read when the loop
+  wants it (`latest`), never waking the node: for state that is only consulted (the
+  stimulator's lockstep clock).
 
 Config (the session config's ``[zenoh]`` table, see `fesloop.nodes.config`): the embedded
 default is peer mode on loopback with multicast scouting off; ``listen`` and ``connect`` take
@@ -34,6 +44,9 @@ LEASE_MS = 2000  # a crashed node's liveliness token disappears after this (Zeno
 # removed the losses; a publisher still never waits longer than that.
 TX_QUEUE_BATCHES = 16
 WAIT_BEFORE_DROP_US = 2000
+# Samples a batched subscription holds before Zenoh's receive thread waits for the reader (a
+# full FIFO blocks it, and then senders drop): 2.6 s of the recorder's 50,000 msg/s.
+BATCH_CAPACITY = 1 << 17
 
 
 @dataclass(frozen=True)
@@ -101,15 +114,24 @@ class NodeBus:
     publishes: tuple[str, ...] = ()
     subscribes: tuple[str, ...] = ()
     serves: tuple[str, ...] = ()  # queryables: requests land in the inbox like samples
+    batched: tuple[str, ...] = ()  # read with `drain` (see the module docstring)
+    consults: tuple[str, ...] = ()  # read with `latest`
     control_topics: tuple[str, ...] = ("joint_state", "activation", "stim", "estop", "reference")
     wait_for: tuple[str, ...] = ()
     wait_timeout_s: float = 60.0
     inbox: "queue.SimpleQueue[Inbound]" = field(default_factory=queue.SimpleQueue)
 
     def __enter__(self) -> "NodeBus":
-        self._session = zenoh.open(zenoh_config(self.settings))
+        config = zenoh_config(self.settings)
+        if self.batched:
+            # Zenoh stamps each sample as it arrives (in its receive thread): the receive time
+            # of a batched sample does not depend on when the loop drains it
+            config.insert_json5("timestamping/enabled", "true")
+        self._session = zenoh.open(config)
         self._publishers = {}
         self._subscribers = []
+        self._batches = []
+        self._latest = {}
         prefix_length = len(self.namespace) + 1
         inbox = self.inbox
 
@@ -127,6 +149,15 @@ class NodeBus:
             self._subscribers.append(self._session.declare_subscriber(f"{self.namespace}/{topic}", hand_over))
         for topic in self.serves:
             self._subscribers.append(self._session.declare_queryable(f"{self.namespace}/{topic}", hand_over_query))
+        for topic in self.batched:
+            subscriber = self._session.declare_subscriber(f"{self.namespace}/{topic}",
+                                                          zenoh.handlers.FifoChannel(BATCH_CAPACITY))
+            self._subscribers.append(subscriber)
+            self._batches.append(subscriber)
+        for topic in self.consults:
+            subscriber = self._session.declare_subscriber(f"{self.namespace}/{topic}", zenoh.handlers.RingChannel(1))
+            self._subscribers.append(subscriber)
+            self._latest[topic] = subscriber
         # Declare ourselves alive only once the nodes we publish to are reachable: whoever waits
         # for our token then knows our messages reach them too (a token arrives only over a
         # direct link, after the declarations sent before it).
@@ -181,6 +212,29 @@ class NodeBus:
             return self.inbox.get(timeout=timeout_s)
         except queue.Empty:
             return None
+
+    def drain(self, limit: int) -> list[tuple[str, bytes, int]]:
+        """What waits in the batched subscriptions, at most `limit` samples, without waiting:
+        (topic relative to the namespace, payload, receive time in ns since the epoch) each, in
+        arrival order per subscription. The receive time is Zenoh's arrival stamp, or now if a
+        sample has none."""
+        cut = len(self.namespace) + 1
+        taken = []
+        for subscriber in self._batches:
+            take = subscriber.try_recv
+            while len(taken) < limit:
+                sample = take()
+                if sample is None:
+                    break
+                stamp = sample.timestamp
+                taken.append((str(sample.key_expr)[cut:], sample.payload.to_bytes(),
+                              stamp.get_time_as_ntp64().as_nanos() if stamp is not None else time.time_ns()))
+        return taken
+
+    def latest(self, topic: str) -> bytes | None:
+        """The payload of the newest sample on a `consults` topic that was not read yet, or None."""
+        sample = self._latest[topic].try_recv()
+        return None if sample is None else sample.payload.to_bytes()
 
     def alive_nodes(self, timeout_s: float = 0.5) -> set[str]:
         """Names of the nodes whose liveliness tokens are visible now."""

@@ -29,7 +29,7 @@ from fesloop.errors import UserError
 from fesloop.msgs.types import Activation, ControllerSwap, Diagnostics, JointReference, JointState, Reference
 from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import SessionConfig, build_controller
-from fesloop.nodes.lifecycle import stop_on_signals
+from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
 from fesloop.nodes.stats import period_stats
 
 __all__ = ["run_controller", "ControllerHost"]
@@ -123,6 +123,8 @@ def run_controller(config: SessionConfig) -> int:
     periods: list[int] = []
     last_answer_ns = None
     last_report = time.monotonic()
+    # before our liveliness token tells the plant to start: a full collection takes 20-60 ms
+    freeze_startup_heap()
     with NodeBus("controller", config.zenoh, namespace=config.namespace,
                  publishes=("activation", "reference", "diagnostics", "controller/event"),
                  subscribes=("joint_state",), serves=("controller/swap",), wait_for=config.peers_of("controller"),

@@ -26,7 +26,7 @@ from fesloop.msgs.codec import DecodeError, decode, encode
 from fesloop.msgs.types import Diagnostics, Joint, JointState, Stimulation
 from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import SessionConfig
-from fesloop.nodes.lifecycle import stop_on_signals
+from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
 from fesloop.nodes.plant_model import Plant
 from fesloop.nodes.stats import percentiles_us, period_stats
 
@@ -174,11 +174,15 @@ def run_plant(config: SessionConfig) -> int:
                  subscribes=("stim",), wait_for=config.peers_of("plant"),
                  wait_timeout_s=config.plant.start_timeout_s) as bus:
         node = PlantNode(config, bus, stop)
+        freeze_startup_heap()
+        started = time.perf_counter()
         if config.mode == "lockstep":
             node.run_lockstep()
         else:
             node.run_realtime()
+        elapsed_s = time.perf_counter() - started
         node.publish_diagnostics(final=True)
         time.sleep(0.05)  # express publications leave at once; give the transport a moment
-    print(f"plant: {node.ticks_published} ticks, late {node.late}, missed {node.missed}, rejected {node.rejected}")
+    print(f"plant: {node.ticks_published} ticks in {elapsed_s:.3f} s, late {node.late}, missed {node.missed}, "
+          f"rejected {node.rejected}")
     return 0

@@ -3,21 +3,21 @@
     python -m fesloop.nodes.recorder --config SESSION.toml     (or: fesloop node recorder ...)
 
 It subscribes to ``<namespace>/**`` and writes each sample, in arrival order, on the channel
-``<namespace>/<topic>`` (`fesloop.nodes.recording.SessionWriter`: log_time = receive time,
-publish_time = the sender's stamp_ns, sequence = its seq). Liveliness tokens
+``<namespace>/<topic>`` (`fesloop.nodes.recording.SessionWriter`: log_time = receive time, as
+Zenoh stamped the sample on arrival; publish_time = the sender's stamp_ns, sequence = its seq). Liveliness tokens
 (``<namespace>/@node/...``) are not samples and are never recorded. It publishes
 ``diagnostics`` once a second, which it records too: node "recorder"; ``missed`` = messages
 that never arrived, from the senders' seq gaps; ``rejected`` = 0 (an undecodable payload is
 recorded raw, never dropped); ``period`` = time between the loop's wake-ups (a stall shows as
 ``max_us``); ``counters``: ``written``, ``undecodable``, ``unstamped``, ``missing``,
 ``out_of_order`` in total and per topic (``written/joint_state``, ...), ``max_backlog`` (the
-most samples ever waiting in the inbox) and ``flushes``.
+most samples found waiting at one look, at most `BATCH`) and ``flushes``.
 
 Stopping (SIGINT/SIGTERM, or `stop` set by an in-process caller) loses nothing that reached
 the recorder: it keeps receiving until the bus has been quiet for ``LINGER_QUIET_S`` (at most
 ``LINGER_MAX_S``) so that what other nodes sent on their way out (the stimulator's last zero
-output, the final diagnostics) still arrives, undeclares its subscription, writes everything
-left in the inbox, finishes the file and prints ``recording: <path>`` as the last line of its
+output, the final diagnostics) still arrives, writes everything that arrived, undeclares its
+subscription, finishes the file and prints ``recording: <path>`` as the last line of its
 standard output.
 """
 
@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import queue
 import signal
 import sys
 import threading
@@ -34,47 +33,46 @@ import time
 from fesloop.errors import EXIT_USER_ERROR, UserError
 from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import RecorderSettings, SessionConfig, load_session
+from fesloop.nodes.lifecycle import freeze_startup_heap
 from fesloop.nodes.recording import SessionWriter
 
-__all__ = ["run_recorder", "Recorder", "NODE_NAME", "LINGER_QUIET_S", "LINGER_MAX_S", "DIAGNOSTICS_PERIOD_S"]
+__all__ = ["run_recorder", "Recorder", "NODE_NAME", "LINGER_QUIET_S", "LINGER_MAX_S", "DIAGNOSTICS_PERIOD_S",
+           "DRAIN_PERIOD_S"]
 
 NODE_NAME = "recorder"
 DIAGNOSTICS_PERIOD_S = 1.0
 LINGER_QUIET_S = 0.25  # after a stop request: keep receiving until nothing new arrived for this long
 LINGER_MAX_S = 2.0  # ... but no longer than this
-_WAKE_S = 0.2  # longest wait on the inbox (a stop `Event` is polled at least this often)
-# The Zenoh callback thread needs the GIL to hand each sample over; while the loop writes, it
-# waits up to the interpreter's switch interval (5 ms by default) for it, Zenoh stops reading
-# the socket meanwhile, and senders using CongestionControl.DROP drop. 0.5 ms keeps it
-# reading: measured here, 40k msg/s lost 44% with the default and 0.5% with 0.5 ms.
-SWITCH_INTERVAL_S = 0.0005
-
+# The recorder takes what arrived this often, all at once, from Zenoh's own FIFO channel. Waking
+# for every sample (a Python callback thread, the GIL, a queue, the loop) cost the recorder
+# about 60 us of CPU per message, on a 2-core machine that the closed loop needs; a batch costs
+# about 15 us a message and no wake-up. Receive times are Zenoh's arrival stamps, so the wait
+# does not move them.
+DRAIN_PERIOD_S = 0.005
 BATCH = 1000  # samples written between two looks at the clock (flush, diagnostics, stop)
-_STOP = object()  # put in the inbox by the signal handler: wakes the loop at once
 
 
 class Recorder:
-    """The recorder's loop around a `SessionWriter` and a `NodeBus` (both opened by the caller).
+    """The recorder's loop around a `SessionWriter` and a `NodeBus` (both opened by the caller;
+    the bus reads ``**`` as a batched subscription).
 
-    `service` writes what is in the inbox and does what is due (flush, diagnostics);
-    `drain` writes everything left. Split from `run_recorder` so a test or a launcher can
-    drive it.
+    `service` writes what has arrived and does what is due (flush, diagnostics), then waits a
+    moment if there was nothing more; `drain` writes everything that has arrived. Split from
+    `run_recorder` so a test or a launcher can drive it.
     """
 
     def __init__(self, writer: SessionWriter, bus: NodeBus):
         self.writer = writer
         self.bus = bus
-        self.inbox = bus.inbox
         self.skipped = 0  # samples on liveliness keys, never recorded
-        self.taken = 0  # items taken from the inbox
-        self.max_backlog = 0
+        self.taken = 0  # samples taken from the bus
+        self.max_backlog = 0  # the most samples found waiting at one look
         self._names: dict[str, str | None] = {}
         self._prefix = bus.namespace + "/"
         self._seq = 0
         self._next_diagnostics = time.monotonic() + DIAGNOSTICS_PERIOD_S
         self._periods: list[int] = []
         self._last_wake_ns = time.monotonic_ns()
-        self.stop_requested = False
 
     def _name(self, topic: str) -> str | None:
         """The MCAP topic of a bus topic (relative to the namespace); None for liveliness keys."""
@@ -85,63 +83,40 @@ class Recorder:
         self._names[topic] = name
         return name
 
-    def write_available(self, first=None, limit: int | None = BATCH) -> int:
-        """Write `first` (an inbox item) and what is already in the inbox, at most `limit`
-        items (None: until it is empty); returns the count written. Sets `stop_requested` if
-        the stop marker is among them."""
-        inbox_get = self.inbox.get_nowait
+    def write_available(self, limit: int = BATCH) -> int:
+        """Write what has arrived, at most `limit` samples; returns the count taken."""
+        batch = self.bus.drain(limit)
+        if len(batch) > self.max_backlog:
+            self.max_backlog = len(batch)
         names = self._names
         add = self.writer.add
-        count = 0
-        taken = 0
-        item = first
-        backlog = self.inbox.qsize()
-        if backlog > self.max_backlog:
-            self.max_backlog = backlog
-        while True:
-            if item is None:
-                if limit is not None and taken >= limit:
-                    return count
-                try:
-                    item = inbox_get()
-                except queue.Empty:
-                    return count
-            taken += 1
-            self.taken += 1
-            if item is _STOP:
-                self.stop_requested = True
+        for topic, payload, receive_ns in batch:
+            name = names.get(topic, "")
+            if name == "":
+                name = self._name(topic)
+            if name is None:
+                self.skipped += 1
             else:
-                name = names.get(item.topic, "")
-                if name == "":
-                    name = self._name(item.topic)
-                if name is None:
-                    self.skipped += 1
-                else:
-                    add(name, item.payload, item.receive_ns)
-                    count += 1
-            item = None
+                add(name, payload, receive_ns)
+        self.taken += len(batch)
+        return len(batch)
 
-    def arrived(self) -> int:
-        """Items that reached the inbox so far (taken or still waiting)."""
-        return self.taken + self.inbox.qsize()
-
-    def service(self, timeout_s: float) -> int:
-        """Wait at most `timeout_s` for samples, write all that are there, flush and publish
-        diagnostics when due. Returns the number of samples written."""
-        timeout_s = max(0.0, min(timeout_s, self.writer.seconds_to_flush,
-                                 self._next_diagnostics - time.monotonic()))
-        try:
-            first = self.inbox.get(timeout=timeout_s) if timeout_s > 0 else self.inbox.get_nowait()
-        except queue.Empty:
-            first = None
+    def service(self, wait_s: float = DRAIN_PERIOD_S) -> int:
+        """Write what has arrived, flush and publish diagnostics when due, then, unless more is
+        waiting, sleep at most `wait_s` (and never past a flush or diagnostics time). Returns
+        the number of samples taken."""
         now_ns = time.monotonic_ns()
         self._periods.append(now_ns - self._last_wake_ns)
         self._last_wake_ns = now_ns
-        written = self.write_available(first) if first is not None else 0
+        taken = self.write_available()
         self.writer.poll()
         if time.monotonic() >= self._next_diagnostics:
             self.publish_diagnostics()
-        return written
+        if taken < BATCH:
+            pause = min(wait_s, self.writer.seconds_to_flush, self._next_diagnostics - time.monotonic())
+            if pause > 0:
+                time.sleep(pause)
+        return taken
 
     def publish_diagnostics(self) -> None:
         from fesloop.msgs.codec import encode
@@ -174,8 +149,11 @@ class Recorder:
         self.bus.put("diagnostics", encode(message))
 
     def drain(self) -> int:
-        """Write everything left in the inbox (after the subscription is undeclared)."""
-        return self.write_available(limit=None)
+        """Write everything that has arrived; returns the count taken."""
+        total = 0
+        while taken := self.write_available():
+            total += taken
+        return total
 
 
 def run_recorder(config: SessionConfig, settings_override: RecorderSettings | None = None, *,
@@ -191,37 +169,31 @@ def run_recorder(config: SessionConfig, settings_override: RecorderSettings | No
         print("recorder: disabled ([recorder] enabled = false); nothing recorded", file=out, flush=True)
         return 0
     stop = stop if stop is not None else threading.Event()
-    switch_interval = sys.getswitchinterval()
-    sys.setswitchinterval(min(switch_interval, SWITCH_INTERVAL_S))
-    try:
-        return _record(config, settings, stop, out)
-    finally:
-        sys.setswitchinterval(switch_interval)
+    return _record(config, settings, stop, out)
 
 
 def _record(config: SessionConfig, settings: RecorderSettings, stop: threading.Event, out) -> int:
     with SessionWriter.for_session(config, settings) as writer:
-        bus = NodeBus(name=NODE_NAME, settings=config.zenoh, namespace=config.namespace, subscribes=("**",),
+        bus = NodeBus(name=NODE_NAME, settings=config.zenoh, namespace=config.namespace, batched=("**",),
                       publishes=("diagnostics",))
-        previous = _install_signal_handlers(stop, bus.inbox)
+        previous = _install_signal_handlers(stop)
+        # before our liveliness token tells the plant to start: a full collection takes 20-80 ms
+        freeze_startup_heap()
         try:
             with bus:
                 recorder = Recorder(writer, bus)
-                while not (stop.is_set() or recorder.stop_requested):
-                    recorder.service(_WAKE_S)
+                while not stop.is_set():
+                    recorder.service()
                 # Linger: what the other nodes sent on their way out is still arriving. Quiet
-                # means nothing new reached the inbox (a backlog is written after the close).
+                # means nothing new arrived for LINGER_QUIET_S.
                 deadline = time.monotonic() + LINGER_MAX_S
                 quiet_until = time.monotonic() + LINGER_QUIET_S
-                arrived = recorder.arrived()
                 while (now := time.monotonic()) < min(deadline, quiet_until):
-                    recorder.service(min(deadline, quiet_until) - now)
-                    if recorder.arrived() != arrived:
-                        arrived = recorder.arrived()
+                    if recorder.service(min(DRAIN_PERIOD_S, min(deadline, quiet_until) - now)):
                         quiet_until = time.monotonic() + LINGER_QUIET_S
                 recorder.publish_diagnostics()
-            # The subscription is undeclared and the session closed: nothing more can arrive.
-            recorder.drain()
+                # Undeclaring the subscription drops what its channel still holds: take it all first.
+                recorder.drain()
         finally:
             _restore_signal_handlers(previous)
         path = writer.finish()
@@ -235,14 +207,14 @@ def _record(config: SessionConfig, settings: RecorderSettings, stop: threading.E
     return 0
 
 
-def _install_signal_handlers(stop: threading.Event, inbox) -> dict:
-    """SIGINT/SIGTERM set `stop` and wake the loop (only possible in the main thread)."""
+def _install_signal_handlers(stop: threading.Event) -> dict:
+    """SIGINT/SIGTERM set `stop` (only possible in the main thread); the loop sees it within
+    DRAIN_PERIOD_S."""
     if threading.current_thread() is not threading.main_thread():
         return {}
 
     def request_stop(signum, frame):
         stop.set()
-        inbox.put(_STOP)  # SimpleQueue.put is reentrant: safe in a signal handler
 
     return {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
 
