@@ -9,11 +9,13 @@ when it starts; ``estop`` with reset = true clears the latch and re-arms (the op
 resets means to go on). On the way out (SIGTERM, SIGINT, or any error) it publishes zero.
 
 The watchdog's clock: in ``realtime`` the wall clock (monotonic), as on a person. In
-``lockstep`` the session's own time, tick / rate_hz of the newest joint state (the node also
-reads ``joint_state``): a lockstep session runs as fast as the bus allows and may stall for
-longer than watchdog_ms on a busy machine without anything being wrong, and a wall-clock
-watchdog tripping there would make the session differ from its offline twin. The watchdog
-still trips in lockstep when the session advances watchdog_ms without a valid activation.
+``lockstep`` the session's own time, tick / rate_hz of the newest joint state: a lockstep
+session runs as fast as the bus allows and may stall for longer than watchdog_ms on a busy
+machine without anything being wrong, and a wall-clock watchdog tripping there would make the
+session differ from its offline twin. The watchdog still trips in lockstep when the session
+advances watchdog_ms without a valid activation. The node consults ``joint_state`` (the newest
+sample waits in Zenoh, read on each pass of the loop, before each activation and each timer
+tick) rather than subscribing to it: it does not wake for it, nor decode every tick's.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from fesloop.msgs.codec import DecodeError, decode, encode
 from fesloop.msgs.types import Activation, Channel, Diagnostics, EStop, JointState, Stimulation, StimulatorStatus
 from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import SessionConfig, build_stimulator
-from fesloop.nodes.lifecycle import stop_on_signals
+from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
 from fesloop.nodes.stats import period_stats
 from fesloop.nodes.stimulation import ZERO
 
@@ -121,9 +123,12 @@ def run_stimulator(config: SessionConfig) -> int:
     timer_s = min(config.period_s, 0.005)
     periods: list[int] = []
     last_report = time.monotonic()
+    # before our liveliness token tells the plant to start: a full collection takes 20-60 ms
+    freeze_startup_heap()
     with NodeBus("stimulator", config.zenoh, namespace=config.namespace,
                  publishes=("stim", "stimulator/status", "diagnostics"),
-                 subscribes=("activation", "estop") + (("joint_state",) if config.mode == "lockstep" else ()),
+                 subscribes=("activation", "estop"),
+                 consults=("joint_state",) if config.mode == "lockstep" else (),
                  wait_for=config.peers_of("stimulator"), wait_timeout_s=config.plant.start_timeout_s) as bus:
         node = StimulatorNode(config, bus.put)
         try:
@@ -131,8 +136,8 @@ def run_stimulator(config: SessionConfig) -> int:
             last_activation_ns = None
             while not stop.is_set():
                 inbound = bus.receive(timer_s)
-                if inbound is not None and inbound.topic == "joint_state":
-                    node.on_joint_state(inbound.payload)
+                if node.session_clock and (state := bus.latest("joint_state")) is not None:
+                    node.on_joint_state(state)
                 now_s = node.now()
                 if inbound is not None and inbound.topic == "activation":
                     node.on_activation(inbound.payload, now_s)
