@@ -31,6 +31,7 @@ __all__ = ["Fit", "fit_space", "fit_statistics", "residuals_at", "heldout_residu
 _DIVERGED = 1.0  # rad: the residual of a sample whose simulation went non-finite
 _PRIOR_WEIGHT = 1e-4  # fold regularisation, relative to the full data's curvature per parameter; 1e-2
 # pulled correlated pairs (fatigue rate and strength) far off: their joint curvature is far below the diagonal
+_LINE_FRACTIONS = (0.15, 0.3, 0.5, 0.75, 1.0)  # of a fold's Gauss-Newton step, tried at once
 
 
 def residuals_at(engine: Engine, space: ModelSpace, values, trials: list[PreparedTrial]) -> list[np.ndarray]:
@@ -176,10 +177,42 @@ def fit_space(engine: Engine, space: ModelSpace, trials: list[PreparedTrial], st
                covariance=covariance, seconds=time.perf_counter() - began, evaluations=evaluations + 1)
 
 
+def _bounded_step(curvature, gradient, values, lower, upper) -> np.ndarray:
+    """The Gauss-Newton step of min 1/2 s'Hs + g's within the bounds: parameters the step would
+    push through a bound are held there and the rest solved again (an active set). Clipping an
+    unconstrained step instead moves the others as if the held one had moved: at a bound
+    (a recruitment weight of 1) that threw folds far off."""
+    p = values.size
+    step = np.zeros(p)
+    free = np.ones(p, dtype=bool)
+    for _ in range(p):
+        h = curvature[np.ix_(free, free)]
+        g = gradient[free] + curvature[np.ix_(free, ~free)] @ step[~free]
+        try:
+            step_free = -np.linalg.solve(h, g)
+        except np.linalg.LinAlgError:
+            step_free = -np.linalg.lstsq(h, g, rcond=None)[0]
+        trial_step = step.copy()
+        trial_step[free] = step_free
+        new = values + trial_step
+        outside = free & ((new < lower) | (new > upper))
+        if not outside.any():
+            return trial_step
+        step[outside] = np.clip(new[outside], lower[outside], upper[outside]) - values[outside]
+        free &= ~outside
+        if not free.any():
+            return step
+    return step
+
+
 def heldout_residuals(engine: Engine, fit: Fit, trials: list[PreparedTrial], prior: np.ndarray) -> list[np.ndarray]:
     """Leave-one-trial-out residuals (n, 2) of each trial (see the module's docstring).
 
-    prior (p,): where a parameter goes when only the left-out trial determines it.
+    prior (p,): where a parameter goes when only the left-out trial determines it. Each fold's
+    Gauss-Newton step is searched along its line: the other trials are simulated at fractions
+    of it and the fraction that fits them best (with the pull towards the prior) is the fold's
+    fit. A full step overshoots in a curved valley (fatigue rate against floor); a step that
+    fits the other trials worse than the full fit is never taken.
     """
     values = fit.values
     if values.size == 0 or len(trials) < 2:
@@ -189,24 +222,36 @@ def heldout_residuals(engine: Engine, fit: Fit, trials: list[PreparedTrial], pri
     bounds = np.cumsum([0] + [r.size for r in fit.residuals])
     curvature = jac.T @ jac
     gradient = jac.T @ flat
-    scale = np.maximum(np.diag(curvature), 1e-12 * max(float(np.max(np.diag(curvature))), 1e-300))
-    damping = _PRIOR_WEIGHT * np.diag(scale)
-    jobs = []
-    for k, trial in enumerate(trials):
+    scale = np.diag(np.maximum(np.diag(curvature), 1e-12 * max(float(np.max(np.diag(curvature))), 1e-300)))
+    sse = np.array([float(np.sum(r ** 2)) for r in fit.residuals])
+
+    def penalty(point):
+        offset = point - prior
+        return float(_PRIOR_WEIGHT * offset @ scale @ offset)
+
+    n = len(trials)
+    steps = []
+    for k in range(n):
         rows = slice(bounds[k], bounds[k + 1])
         jac_k, r_k = jac[rows], flat[rows]
-        curvature_rest = curvature - jac_k.T @ jac_k + damping
-        gradient_rest = gradient - jac_k.T @ r_k + damping @ (values - prior)
-        try:
-            step = -np.linalg.solve(curvature_rest, gradient_rest)
-        except np.linalg.LinAlgError:
-            step = -np.linalg.lstsq(curvature_rest, gradient_rest, rcond=None)[0]
-        fold = np.clip(values + step, fit.space.lower, fit.space.upper)
-        jobs.append((fit.space, fold, trial))
+        curvature_rest = curvature - jac_k.T @ jac_k + _PRIOR_WEIGHT * scale
+        gradient_rest = gradient - jac_k.T @ r_k + _PRIOR_WEIGHT * scale @ (values - prior)
+        steps.append(_bounded_step(curvature_rest, gradient_rest, values, fit.space.lower, fit.space.upper))
+    jobs = [(fit.space, values + fraction * steps[k], trial)
+            for k in range(n) for fraction in _LINE_FRACTIONS for trial in trials]
     simulated = engine.run(jobs)
     out = []
-    for trial, angles in zip(trials, simulated):
-        r = angles - trial.measured
-        r[~np.isfinite(r)] = _DIVERGED
-        out.append(r)
+    per_fold = len(_LINE_FRACTIONS) * n
+    for k in range(n):
+        best_objective, best = sse.sum() - sse[k] + penalty(values), fit.residuals[k]
+        for f, fraction in enumerate(_LINE_FRACTIONS):
+            angles = simulated[k * per_fold + f * n:k * per_fold + (f + 1) * n]
+            residuals = [a - t.measured for a, t in zip(angles, trials)]
+            for r in residuals:
+                r[~np.isfinite(r)] = _DIVERGED
+            objective = sum(float(np.sum(r ** 2)) for j, r in enumerate(residuals) if j != k) \
+                + penalty(values + fraction * steps[k])
+            if objective < best_objective:
+                best_objective, best = objective, residuals[k]
+        out.append(best.copy())
     return out

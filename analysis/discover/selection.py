@@ -185,8 +185,9 @@ def run_round(engine: Engine, subject: Subject, current: Fit, effects: tuple[str
         progress(f"round {index}: screening {name} ({k + 1}/{len(remaining)})")
         round_.candidates.append(_screen(engine, subject, subject_now, current, effects, name, trials, refit_base))
     promising = sorted((c for c in round_.candidates if c.screen_p_value < level), key=lambda c: c.fit.sse)
+    refitted = {c.name for c in promising[:MAX_JOINT_FITS]}
     for candidate in round_.candidates:
-        if candidate not in promising[:MAX_JOINT_FITS]:
+        if candidate.name not in refitted:
             candidate.reasons = [f"screen not significant (p = {candidate.screen_p_value:.2g})"
                                  if candidate.screen_p_value >= level else "screened out by better candidates"]
     for k, candidate in enumerate(promising[:MAX_JOINT_FITS]):

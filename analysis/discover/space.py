@@ -27,10 +27,11 @@ __all__ = ["FreeParameter", "ModelSpace", "FREE_EFFECT_PARAMETERS", "CANDIDATES"
 CANDIDATES = ("fatigue", "stretch_reflex", "passive_hysteresis", "joint_friction", "recruitment_nonlinearity")
 
 # Which of an effect's parameters a fit frees. The rest keep the effect's default: the data of
-# such trials barely determine them (fatigue's floor needs minutes at full stimulation, the
-# reflex loop's time constant and the smoothing velocities sit below the noise).
+# such trials barely determine them (the reflex loop's time constant and the smoothing
+# velocities sit below the noise). Fatigue's floor is free: a leg whose force holds at first and
+# then falls (a three-compartment fatigue) is only approached with a low floor and a fast rate.
 FREE_EFFECT_PARAMETERS: dict[str, tuple[str, ...]] = {
-    "fatigue": ("fatigue_rate", "recovery_time"),
+    "fatigue": ("fatigue_rate", "recovery_time", "floor"),
     "stretch_reflex": ("gain", "threshold"),
     "passive_hysteresis": ("fraction",),
     "joint_friction": ("hip_torque", "knee_torque"),

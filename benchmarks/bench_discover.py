@@ -1,0 +1,124 @@
+"""How fast `fesloop discover` is, and what it names, on trials with a hidden effect.
+
+    python benchmarks/bench_discover.py [--truths a,b,...] [--seeds 0,1,2] [--mismatch 0.03]
+                                        [--workers N] [--json PATH]
+
+Data: tests/hidden_legs.py's fit set (8 trials, 230 s at 100 Hz: three whole-leg drops, a
+knee drop, intermittent hamstrings, quadriceps/hamstrings alternation, a quadriceps staircase,
+hip bursts; 0.5 deg of goniometer noise), from a truth leg with the effect hidden. discover
+runs with all five candidates and the base refit, as `fesloop discover` does.
+
+Prints, per truth and seed: the effects named, the held-out gap (5 trials never given to
+discover) of the given and of the resulting model, and the wall time. The baseline measured in
+the same run: one simulation of the whole fit set on one core (the unit a fit is made of);
+each time is printed with its ratio to it. The floor: discover within 120 s on this 2-core
+machine. The end: the confusion matrix, truth (rows) x named (columns).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "tests"))
+
+import hidden_legs  # noqa: E402
+
+FLOOR_S = 120.0
+
+
+def _gap_deg(subject, trials) -> float:
+    from fesloop.leg import simulate
+
+    squares = count = 0.0
+    for trial in trials:
+        result = simulate(subject, trial)
+        residual = np.column_stack([result.hip_angle - trial.hip_angle, result.knee_angle - trial.knee_angle])
+        squares += float(np.sum(residual ** 2))
+        count += residual.size
+    return float(np.degrees(np.sqrt(squares / count)))
+
+
+def _one_pass_s(trials) -> float:
+    """One simulation of every fit trial, one core, the fitting step: the run's baseline."""
+    from fesloop.analysis.discover.engine import Engine, prepare
+    from fesloop.analysis.discover.space import ModelSpace
+    from fesloop.leg import load_subject
+
+    space = ModelSpace(load_subject("default"))
+    prepared = [prepare(t) for t in trials]
+    with Engine(workers=1) as engine:
+        engine.run((space, space.start, t) for t in prepared)  # compile / warm
+        began = time.perf_counter()
+        for _ in range(5):
+            engine.run((space, space.start, t) for t in prepared)
+    return (time.perf_counter() - began) / 5
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--truths", default="fatigue,none")
+    parser.add_argument("--seeds", default="0")
+    parser.add_argument("--mismatch", type=float, default=0.0)
+    parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--json")
+    args = parser.parse_args()
+
+    from fesloop.analysis.discover import discover, load_trials
+    from fesloop.leg import load_subject
+
+    model = load_subject("default")
+    truths = [t for t in args.truths.split(",") if t]
+    seeds = [int(s) for s in args.seeds.split(",")]
+    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")
+    rows, confusion = [], {}
+    baseline_s = None
+    for truth in truths:
+        for seed in seeds:
+            with tempfile.TemporaryDirectory() as folder:
+                form = truth.split("+") if "+" in truth else truth
+                fit, heldout = hidden_legs.make_trials(form, seed, Path(folder), mismatch=args.mismatch)
+                trials, held = load_trials(fit), load_trials(heldout)
+            if baseline_s is None:
+                baseline_s = _one_pass_s(trials)
+                print(f"baseline: one simulation of the fit set ({len(trials)} trials, "
+                      f"{sum(t.duration for t in trials):.0f} s of data) on one core: {baseline_s * 1e3:.1f} ms")
+            began = time.perf_counter()
+            discovery = discover(model, trials, workers=args.workers)
+            seconds = time.perf_counter() - began
+            before, after = _gap_deg(model, held), _gap_deg(discovery.result, held)
+            named = "+".join(discovery.effects) or "none"
+            expected = "+".join(hidden_legs.TRUTHS.get(t, t) for t in truth.split("+"))
+            confusion.setdefault(truth, {}).setdefault(named, 0)
+            confusion[truth][named] += 1
+            verdict = "PASS" if seconds <= FLOOR_S else "FAIL"
+            print(f"{truth:34s} seed {seed}: named {named:40s} (truth {expected}); held-out gap {before:.2f} -> "
+                  f"{after:.2f} deg; {seconds:6.1f} s = {seconds / baseline_s:,.0f}x the baseline; floor "
+                  f"{FLOOR_S:.0f} s: {verdict}; load {os.getloadavg()[0]:.2f}", flush=True)
+            rows.append({"truth": truth, "seed": seed, "named": named, "expected": expected, "seconds": seconds,
+                         "heldout_gap_before_deg": before, "heldout_gap_after_deg": after,
+                         "simulations": discovery.simulations})
+    columns = sorted({n for counts in confusion.values() for n in counts})
+    print("\nconfusion matrix (rows: truth, columns: named; counts over seeds)")
+    print(f"{'':34s} " + " ".join(f"{c[:14]:>14s}" for c in columns))
+    for truth, counts in confusion.items():
+        print(f"{truth:34s} " + " ".join(f"{counts.get(c, 0):14d}" for c in columns))
+    times = np.array([r["seconds"] for r in rows])
+    print(f"\ndiscover time: median {np.median(times):.1f} s, max {times.max():.1f} s (floor {FLOOR_S:.0f} s: "
+          f"{'PASS' if times.max() <= FLOOR_S else 'FAIL'}); baseline {baseline_s * 1e3:.1f} ms")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"baseline_s": baseline_s, "rows": rows, "confusion": confusion},
+                                              indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
