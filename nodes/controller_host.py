@@ -30,6 +30,7 @@ from fesloop.msgs.types import Activation, ControllerSwap, Diagnostics, JointRef
 from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import SessionConfig, build_controller
 from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
+from fesloop.nodes.scheduling import prefer_short_waits
 from fesloop.nodes.stats import period_stats
 
 __all__ = ["run_controller", "ControllerHost"]
@@ -119,6 +120,7 @@ class ControllerHost:
 
 def run_controller(config: SessionConfig) -> int:
     stop = stop_on_signals()
+    prefer_short_waits()  # before the Zenoh session: its threads inherit it
     host = ControllerHost(config)
     periods: list[int] = []
     last_answer_ns = None

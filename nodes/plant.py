@@ -28,6 +28,7 @@ from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import SessionConfig
 from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
 from fesloop.nodes.plant_model import Plant
+from fesloop.nodes.scheduling import prefer_short_waits
 from fesloop.nodes.stats import percentiles_us, period_stats
 
 __all__ = ["run_plant", "PlantNode"]
@@ -170,6 +171,7 @@ class PlantNode:
 
 def run_plant(config: SessionConfig) -> int:
     stop = stop_on_signals()
+    prefer_short_waits()  # before the Zenoh session: its threads inherit it
     with NodeBus("plant", config.zenoh, namespace=config.namespace, publishes=("joint_state", "diagnostics"),
                  subscribes=("stim",), wait_for=config.peers_of("plant"),
                  wait_timeout_s=config.plant.start_timeout_s) as bus:

@@ -28,6 +28,7 @@ from fesloop.msgs.types import Activation, Channel, Diagnostics, EStop, JointSta
 from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import SessionConfig, build_stimulator
 from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
+from fesloop.nodes.scheduling import prefer_short_waits
 from fesloop.nodes.stats import period_stats
 from fesloop.nodes.stimulation import ZERO
 
@@ -120,6 +121,7 @@ class StimulatorNode:
 
 def run_stimulator(config: SessionConfig) -> int:
     stop = stop_on_signals()
+    prefer_short_waits()  # before the Zenoh session: its threads inherit it
     timer_s = min(config.period_s, 0.005)
     periods: list[int] = []
     last_report = time.monotonic()

@@ -70,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
     from fesloop.nodes.launcher import free_port
     from fesloop.nodes.lifecycle import stop_on_signals
     from fesloop.nodes.replayer import NODE_NAME, Replayer, load_recording, normalise_prefix, plan_replay
+    from fesloop.nodes.scheduling import prefer_short_waits
 
     rate = parse_rate(args.rate)
     prefix = normalise_prefix(args.prefix)
@@ -91,6 +92,10 @@ def run(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     say = _printer()
     import zenoh
+
+    # a publisher on the recorded timing: its Zenoh threads must get the CPU when they wake, or
+    # their transmission queues overflow and drop (DROP congestion control)
+    prefer_short_waits()
 
     try:
         with NodeBus(NODE_NAME, ZenohSettings(listen=listen, connect=connect), namespace=namespace) as bus:
