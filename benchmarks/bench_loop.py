@@ -1,20 +1,25 @@
 """The closed loop over Zenoh on this machine: the floor, realtime quality, lockstep speed.
 
-    python benchmarks/bench_loop.py [--seconds 60] [--quick]
+    python benchmarks/bench_loop.py [--seconds 60] [--quick] [--only realtime|lockstep]
 
 1. Floor: a bare 100-byte Zenoh ping-pong between two processes on loopback (peer mode,
-   callbacks handing samples to the main thread through a queue, as our nodes do).
+   callbacks handing samples to the main thread through a queue, and the scheduler slice the
+   nodes ask for, as our nodes do).
 2. Realtime at 100 Hz and at 500 Hz for --seconds with the recorder on (`fesloop run`):
    tick period deviation p99, late stimulations, state-to-stimulation latency p50/p99.
 3. Lockstep: closed-loop ticks per second (three hops a tick: plant -> controller ->
-   stimulator -> plant) and its ratio to the floor's 1.5 round trips per tick.
-Prints every figure with its ratio to the floor measured in the same run.
+   stimulator -> plant), with the recorder (from the recording's receive times) and without
+   it (from the plant's own loop time), and their ratio to the floor's 1.5 round trips per tick.
+Prints every figure with its ratio to the floor measured in the same run, and the machine's
+load average when it was measured (the machine may be shared).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -28,6 +33,8 @@ SUBJECT = REPO / "subjects" / "default.toml"
 ECHO = textwrap.dedent("""
     import queue, sys, time, zenoh
     from fesloop.nodes.bus import ZenohSettings, zenoh_config
+    from fesloop.nodes.scheduling import prefer_short_waits
+    prefer_short_waits()
     port = int(sys.argv[1])
     inbox = queue.SimpleQueue()
     with zenoh.open(zenoh_config(ZenohSettings(listen=(), connect=(f"tcp/127.0.0.1:{port}",), gossip=False))) as s:
@@ -52,7 +59,9 @@ def ping_pong(count: int = 3000) -> dict:
 
     from fesloop.nodes.bus import ZenohSettings, zenoh_config
     from fesloop.nodes.launcher import free_port
+    from fesloop.nodes.scheduling import prefer_short_waits
 
+    prefer_short_waits()  # as the nodes do; this process runs nothing else afterwards
     port = free_port()
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(zenoh_config(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",), gossip=False))) as session:
@@ -86,7 +95,12 @@ def ping_pong(count: int = 3000) -> dict:
             "p99_us": float(np.percentile(values, 99)), "max_us": float(values.max())}
 
 
-def session(directory: Path, name: str, mode: str, rate_hz: float, seconds: float) -> dict:
+def load() -> str:
+    one, five, _ = os.getloadavg()
+    return f"load {one:.2f} (5 min {five:.2f})"
+
+
+def write_config(directory: Path, name: str, mode: str, rate_hz: float, seconds: float, recorder: bool = True) -> Path:
     config = directory / f"{name}.toml"
     config.write_text(textwrap.dedent(f"""
         name = "{name}"
@@ -104,8 +118,29 @@ def session(directory: Path, name: str, mode: str, rate_hz: float, seconds: floa
         max_deg = 60.0
         frequency_hz = 0.25
         [recorder]
+        enabled = {"true" if recorder else "false"}
         directory = "{directory / 'recordings'}"
     """), encoding="utf-8")
+    return config
+
+
+def plant_loop(launch_result) -> tuple[int, float]:
+    """Ticks and loop seconds from the plant's last line ("plant: N ticks in S s, ...")."""
+    match = re.search(r"plant: (\d+) ticks in ([0-9.]+) s", launch_result.stdout.get("plant", ""))
+    if match is None:
+        raise RuntimeError(f"no tick count in the plant's output: {launch_result.stdout.get('plant')!r}")
+    return int(match.group(1)), float(match.group(2))
+
+
+def lockstep_without_recorder(directory: Path, ticks: int) -> tuple[int, float]:
+    from fesloop.nodes.launcher import launch
+
+    config = write_config(directory, "lockstep-norec", "lockstep", 100, ticks / 100, recorder=False)
+    return plant_loop(launch(config, progress=lambda *_: None))
+
+
+def session(directory: Path, name: str, mode: str, rate_hz: float, seconds: float) -> dict:
+    config = write_config(directory, name, mode, rate_hz, seconds)
     summary_path = directory / f"{name}.json"
     started = time.perf_counter()
     subprocess.run([sys.executable, "-m", "fesloop.cli", "run", str(config), "--json", str(summary_path)], check=True,
@@ -119,16 +154,17 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0, help="length of each realtime session, s")
     parser.add_argument("--quick", action="store_true", help="10 s sessions (a smoke run, not the figures)")
+    parser.add_argument("--only", choices=("realtime", "lockstep"), help="after the floor, run only these sessions")
     args = parser.parse_args()
     seconds = 10.0 if args.quick else args.seconds
 
     floor = ping_pong()
     print(f"floor: Zenoh ping-pong between two processes, 100 B: p50 {floor['p50_us']:.0f} us, "
-          f"p99 {floor['p99_us']:.0f} us, max {floor['max_us']:.0f} us ({floor['samples']} round trips)")
+          f"p99 {floor['p99_us']:.0f} us, max {floor['max_us']:.0f} us ({floor['samples']} round trips); {load()}")
     one_tick_floor_us = 1.5 * floor["p50_us"]  # three hops = one and a half round trips
     with tempfile.TemporaryDirectory(prefix="bench-loop-") as tmp:
         directory = Path(tmp)
-        for rate in (100, 500):
+        for rate in (100, 500) if args.only != "lockstep" else ():
             result = session(directory, f"realtime{rate}", "realtime", rate, seconds)
             latency = result["latency_us"]
             print(f"realtime {rate} Hz, {seconds:g} s, recorder on: {result['ticks']} ticks, "
@@ -136,8 +172,16 @@ def main() -> int:
                   f"tick period deviation p99 {result['period_deviation_us']['p99']} us "
                   f"(max {result['period_deviation_us']['max']} us); latency state->stimulation "
                   f"p50 {latency['p50']} us ({latency['p50'] / one_tick_floor_us:.2f}x the 3-hop floor), "
-                  f"p99 {latency['p99']} us")
+                  f"p99 {latency['p99']} us; {load()}")
+        if args.only == "realtime":
+            return 0
         ticks = 3000 if args.quick else 12000
+        floor_rate = 1e6 / one_tick_floor_us
+        bare_ticks, bare_s = lockstep_without_recorder(directory, ticks)
+        bare_rate = (bare_ticks - 1) / bare_s
+        print(f"lockstep, recorder off: {bare_ticks} ticks in {bare_s:.2f} s (plant loop) = {bare_rate:.0f} ticks/s "
+              f"({bare_rate / floor_rate:.2f}x the floor of {floor_rate:.0f} ticks/s at 1.5 round trips a tick); "
+              f"{load()}")
         result = session(directory, "lockstep", "lockstep", 100, ticks / 100)
         from fesloop.analysis.recording import read_session
 
@@ -145,10 +189,9 @@ def main() -> int:
         states = recording.topic("joint_state")
         span_s = (states[-1].log_time_ns - states[0].log_time_ns) / 1e9
         rate = (len(states) - 1) / span_s
-        floor_rate = 1e6 / one_tick_floor_us
-        print(f"lockstep: {len(states)} ticks in {span_s:.2f} s = {rate:.0f} ticks/s "
-              f"({rate / floor_rate:.2f}x the floor of {floor_rate:.0f} ticks/s at 1.5 round trips a tick); "
-              f"latency p50 {result['latency_us']['p50']} us")
+        print(f"lockstep, recorder on: {len(states)} ticks in {span_s:.2f} s (recorded receive times) = "
+              f"{rate:.0f} ticks/s ({rate / floor_rate:.2f}x the floor of {floor_rate:.0f} ticks/s); "
+              f"latency p50 {result['latency_us']['p50']} us; {load()}")
     return 0
 
 
