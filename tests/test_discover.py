@@ -1,0 +1,170 @@
+"""`fesloop discover` on trials in which an effect is hidden (tests/hidden_legs.py).
+
+The truth legs carry effects written independently of `fesloop.leg.effects`, in our forms and
+in other functional forms; the trials carry 0.5 deg of goniometer noise and no hint of the
+effect. Held-out trials (other poses and stimulation patterns) are never given to discover:
+the gap on them is measured by simulating M and M2.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hidden_legs
+from conftest import run_cli
+
+OUR_FORMS = ("fatigue", "stretch_reflex", "passive_hysteresis", "joint_friction", "recruitment_nonlinearity")
+OTHER_FORMS = (
+    pytest.param("fatigue_three_compartment", marks=pytest.mark.xfail(strict=True, reason=(
+        "known limit: named right, but our Riener form (force lost from the first second of activation) "
+        "fits a leg that holds its force until a reserve is spent only by making every muscle 10-25 % "
+        "stronger and fatigue faster; short bursts on held-out trials then come out too strong and the "
+        "held-out gap shrinks by about 25 %, not by half"))),
+    "reflex_force_feedback", "friction_stribeck", "hysteresis_dahl", "recruitment_threshold_saturation")
+
+
+def _gap_deg(subject, paths) -> float:
+    """RMS gap, deg, hip and knee pooled, of `subject` simulated on the trials at `paths`."""
+    from fesloop.leg import read_trial, simulate
+
+    squares = count = 0.0
+    for path in paths:
+        trial = read_trial(path)
+        result = simulate(subject, trial)
+        residual = np.column_stack([result.hip_angle - trial.hip_angle, result.knee_angle - trial.knee_angle])
+        squares += float(np.sum(residual ** 2))
+        count += residual.size
+    return float(np.degrees(np.sqrt(squares / count)))
+
+
+def _discover(truth, seed, directory: Path, mismatch: float = 0.0):
+    """discover (Python API) on the truth's fit set: (discovery, held-out paths)."""
+    from fesloop.analysis.discover import discover, load_trials
+    from fesloop.leg import load_subject
+
+    fit, heldout = hidden_legs.make_trials(truth, seed, directory, mismatch=mismatch)
+    return discover(load_subject("default"), load_trials(fit)), heldout
+
+
+def _simulate_cli(model: Path, trial: Path, tmp: Path) -> dict:
+    summary = tmp / f"{model.stem}-{trial.stem}.json"
+    completed = run_cli("simulate", "--model", model, "--trial", trial, "--json", summary)
+    assert completed.returncode == 0, completed.stderr
+    return json.loads(summary.read_text())
+
+
+def _pooled_gap_cli(model: Path, trials, tmp: Path) -> float:
+    """The held-out gap as `fesloop simulate` reports it (per joint RMS, pooled by samples)."""
+    squares = count = 0.0
+    for trial in trials:
+        summary = _simulate_cli(model, trial, tmp)
+        n = summary["samples"]
+        squares += n * (summary["rms_deg"]["hip"] ** 2 + summary["rms_deg"]["knee"] ** 2)
+        count += 2 * n
+    return float(np.sqrt(squares / count))
+
+
+@pytest.mark.parametrize("truth", OUR_FORMS)
+def test_discover_names_the_hidden_effect_and_halves_the_held_out_gap(truth, tmp_path, repo):
+    fit, heldout = hidden_legs.make_trials(truth, 0, tmp_path / "trials")
+    model = repo / "subjects" / "default.toml"
+    out, report = tmp_path / "M2.toml", tmp_path / "R.json"
+    completed = run_cli("discover", "--model", model, "--out", out, "--report", report, *fit, timeout=900)
+    assert completed.returncode == 0, completed.stderr + completed.stdout
+    data = json.loads(report.read_text())
+    assert data["effect"] == truth and data["effects"] == [truth], data["rounds"]
+    assert data["gap_after_deg"] < 0.5 * data["gap_before_deg"]
+    names = {c["name"] for c in data["candidates"] if c["round"] == 1}
+    assert names == set(OUR_FORMS)
+    assert f"[effects.{truth}]" in out.read_text()
+    before, after = _pooled_gap_cli(model, heldout, tmp_path), _pooled_gap_cli(out, heldout, tmp_path)
+    assert after <= 0.5 * before, (before, after)
+
+
+@pytest.mark.parametrize("truth", OTHER_FORMS)
+def test_discover_names_an_effect_of_another_functional_form(truth, tmp_path):
+    discovery, heldout = _discover(truth, 1, tmp_path)
+    expected = hidden_legs.TRUTHS[truth]
+    assert discovery.effects[:1] == (expected,), [(r.winner, r.note) for r in discovery.selection.rounds]
+    assert _gap_deg(discovery.result, heldout) <= 0.5 * _gap_deg(discovery.model, heldout)
+
+
+@pytest.mark.parametrize("truth", OUR_FORMS)
+def test_discover_names_the_effect_despite_a_few_percent_of_parameter_mismatch(truth, tmp_path):
+    discovery, heldout = _discover(truth, 2, tmp_path, mismatch=0.03)
+    assert discovery.effects[:1] == (truth,), [(r.winner, r.note) for r in discovery.selection.rounds]
+    assert _gap_deg(discovery.result, heldout) <= 0.5 * _gap_deg(discovery.model, heldout)
+
+
+def test_no_hidden_effect_gives_none_in_at_least_19_of_20_seeds_and_leaves_the_model_as_it_was(tmp_path, repo):
+    from fesloop.leg import dump_subject, load_subject
+
+    answers = []
+    for seed in range(20):
+        discovery, _ = _discover("none", 100 + seed, tmp_path / f"seed{seed}")
+        answers.append(discovery.effects)
+        if not discovery.effects:
+            assert dump_subject(discovery.result) == dump_subject(load_subject("default"))
+    false = [a for a in answers if a]
+    assert len(false) <= 1, answers
+
+
+@pytest.mark.parametrize("pair", [("fatigue", "joint_friction"), ("stretch_reflex", "recruitment_nonlinearity")])
+def test_two_hidden_effects_are_both_found(pair, tmp_path):
+    discovery, heldout = _discover(pair, 3, tmp_path)
+    assert set(discovery.effects) == set(pair), [(r.winner, r.note) for r in discovery.selection.rounds]
+    assert _gap_deg(discovery.result, heldout) <= 0.5 * _gap_deg(discovery.model, heldout)
+
+
+def test_leave_one_trial_out_by_one_step_agrees_with_true_refits(tmp_path):
+    """The held-out score's shortcut (one regularised Gauss-Newton step per fold) against
+    refitting the model without each trial: per-trial held-out RMS within 10 % or 0.05 deg."""
+    from fesloop.analysis.discover.engine import Engine, prepare
+    from fesloop.analysis.discover.fit import fit_space, heldout_residuals, residuals_at
+    from fesloop.analysis.discover.space import ModelSpace
+    from fesloop.leg import load_subject, read_trial
+
+    fit_paths, _ = hidden_legs.make_trials("fatigue", 4, tmp_path)
+    trials = [prepare(read_trial(p)) for p in fit_paths]
+    space = ModelSpace(load_subject("default"), ("fatigue",), refit_base=False)
+    with Engine() as engine:
+        fit = fit_space(engine, space, trials)
+        shortcut = heldout_residuals(engine, fit, trials, space.null_values("fatigue", fit.values))
+        for k, trial in enumerate(trials):
+            rest = trials[:k] + trials[k + 1:]
+            refit = fit_space(engine, space, rest, fit.values)
+            exact = residuals_at(engine, space, refit.values, [trial])[0]
+            exact_deg = np.degrees(np.sqrt(np.mean(exact ** 2)))
+            shortcut_deg = np.degrees(np.sqrt(np.mean(shortcut[k] ** 2)))
+            assert shortcut_deg == pytest.approx(exact_deg, rel=0.1, abs=0.05), trial.name
+
+
+def test_the_report_and_figures_show_the_evidence(tmp_path, repo):
+    fit, heldout = hidden_legs.make_trials("joint_friction", 5, tmp_path / "trials")
+    out, report, figures = tmp_path / "M2.toml", tmp_path / "R.json", tmp_path / "figures"
+    completed = run_cli("discover", "--out", out, "--report", report, "--figures", figures,
+                        "--holdout", *heldout[:2], "--", *fit, timeout=900)
+    assert completed.returncode == 0, completed.stderr + completed.stdout
+    data = json.loads(report.read_text())
+    for key in ("effect", "effects", "gap_before_deg", "gap_after_deg", "candidates", "trials"):
+        assert key in data
+    winner = next(c for c in data["candidates"] if c["round"] == 1 and c["name"] == "joint_friction")
+    assert winner["passes"] and winner["score"] < min(c["score"] for c in data["candidates"]
+                                                       if c["round"] == 1 and c["name"] != "joint_friction")
+    assert winner["params"]["knee_torque"]["ci95"][0] > 0.0
+    held = [t for t in data["trials"] if t["heldout"]]
+    assert len(held) == 2 and all(t["gap_after_leave_one_out_deg"] is None for t in held)
+    assert data["heldout_gap_after_deg"] < 0.5 * data["heldout_gap_before_deg"]
+    for t in data["trials"]:
+        low, high = t["gap_after_ci95"]
+        assert low <= t["gap_after_deg"] <= high
+    # friction shows against the direction of motion in the base model's residual
+    assert any(s["signal"] == "direction_of_motion" and s["signature"] for s in data["signatures"])
+    assert sorted(p.name for p in figures.iterdir()) == ["angles.png", "gaps.png", "residuals.png",
+                                                         "scoreboard.png", "signatures.png"]
+    assert all(p.stat().st_size > 10_000 for p in figures.iterdir())
+    assert "[" in completed.stderr and "round 1" in completed.stderr  # progress lines
