@@ -35,18 +35,6 @@ import hidden_legs  # noqa: E402
 FLOOR_S = 120.0
 
 
-def _gap_deg(subject, trials) -> float:
-    from fesloop.leg import simulate
-
-    squares = count = 0.0
-    for trial in trials:
-        result = simulate(subject, trial)
-        residual = np.column_stack([result.hip_angle - trial.hip_angle, result.knee_angle - trial.knee_angle])
-        squares += float(np.sum(residual ** 2))
-        count += residual.size
-    return float(np.degrees(np.sqrt(squares / count)))
-
-
 def _one_pass_s(trials) -> float:
     """One simulation of every fit trial, one core, the fitting step: the run's baseline."""
     from fesloop.analysis.discover.engine import Engine, prepare
@@ -94,7 +82,8 @@ def main() -> int:
             began = time.perf_counter()
             discovery = discover(model, trials, workers=args.workers)
             seconds = time.perf_counter() - began
-            before, after = _gap_deg(model, held), _gap_deg(discovery.result, held)
+            before = hidden_legs.model_gap_deg(model, held)
+            after = hidden_legs.model_gap_deg(discovery.result, held)
             named = "+".join(discovery.effects) or "none"
             expected = "+".join(hidden_legs.TRUTHS.get(t, t) for t in truth.split("+"))
             confusion.setdefault(truth, {}).setdefault(named, 0)

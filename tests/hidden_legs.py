@@ -40,7 +40,7 @@ from fesloop.leg.layout import (MUS_A0, MUS_A1, MUS_A2, MUS_B1, MUS_B2, MUS_COUN
                                 P_PASSIVE_HIP, P_PASSIVE_KNEE, PAS_VISCOSITY)
 
 __all__ = ["TRUTHS", "FORMS", "PERIOD", "STEP", "default_subject", "trial_designs", "truth_subject",
-           "simulate_truth", "truth_angles", "nominal_angles", "rms_gap_deg", "nominal_gaps",
+           "simulate_truth", "truth_angles", "simulated_angles", "nominal_angles", "model_gap_deg", "rms_gap_deg", "nominal_gaps",
            "make_trials", "gap_report"]
 
 REPO = Path(__file__).resolve().parent.parent
@@ -585,14 +585,25 @@ def truth_angles(truth: str | Sequence[str], seed: int, mismatch: float = 0.0):
             [simulate_truth(truth, subject, t) for t in heldout])
 
 
-def nominal_angles(trials: Sequence[Trial]) -> list[np.ndarray]:
-    """The nominal model (default subject, no effects) on `trials`, by `fesloop.leg.simulate`."""
-    subject = default_subject()
+def simulated_angles(subject: Subject, trials: Sequence[Trial]) -> list[np.ndarray]:
+    """`subject` on `trials` by `fesloop.leg.simulate`: (n, 2) hip, knee angles per trial, rad."""
     out = []
     for trial in trials:
         result = simulate(subject, trial)
         out.append(np.column_stack([result.hip_angle, result.knee_angle]))
     return out
+
+
+def nominal_angles(trials: Sequence[Trial]) -> list[np.ndarray]:
+    """The nominal model (default subject, no effects) on `trials`, by `fesloop.leg.simulate`."""
+    return simulated_angles(default_subject(), trials)
+
+
+def model_gap_deg(subject: Subject, trials: Sequence[Trial]) -> float:
+    """RMS gap, deg, hip and knee pooled, between `subject` simulated on `trials` and their
+    measured angles."""
+    measured = [np.column_stack([t.hip_angle, t.knee_angle]) for t in trials]
+    return rms_gap_deg(simulated_angles(subject, trials), measured)
 
 
 def rms_gap_deg(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> float:

@@ -29,16 +29,9 @@ OTHER_FORMS = (
 
 def _gap_deg(subject, paths) -> float:
     """RMS gap, deg, hip and knee pooled, of `subject` simulated on the trials at `paths`."""
-    from fesloop.leg import read_trial, simulate
+    from fesloop.leg import read_trial
 
-    squares = count = 0.0
-    for path in paths:
-        trial = read_trial(path)
-        result = simulate(subject, trial)
-        residual = np.column_stack([result.hip_angle - trial.hip_angle, result.knee_angle - trial.knee_angle])
-        squares += float(np.sum(residual ** 2))
-        count += residual.size
-    return float(np.degrees(np.sqrt(squares / count)))
+    return hidden_legs.model_gap_deg(subject, [read_trial(p) for p in paths])
 
 
 def _discover(truth, seed, directory: Path, mismatch: float = 0.0):

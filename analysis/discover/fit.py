@@ -34,15 +34,19 @@ _PRIOR_WEIGHT = 1e-4  # fold regularisation, relative to the full data's curvatu
 _LINE_FRACTIONS = (0.15, 0.3, 0.5, 0.75, 1.0)  # of a fold's Gauss-Newton step, tried at once
 
 
-def residuals_at(engine: Engine, space: ModelSpace, values, trials: list[PreparedTrial]) -> list[np.ndarray]:
-    """Simulated minus measured angles (n, 2) rad of each trial at `values`."""
-    simulated = engine.run((space, values, trial) for trial in trials)
+def _residuals(simulated: list[np.ndarray], trials: list[PreparedTrial]) -> list[np.ndarray]:
+    """Simulated minus measured angles (n, 2) rad; a diverged sample counts as `_DIVERGED`."""
     out = []
     for trial, angles in zip(trials, simulated):
         r = angles - trial.measured
         r[~np.isfinite(r)] = _DIVERGED
         out.append(r)
     return out
+
+
+def residuals_at(engine: Engine, space: ModelSpace, values, trials: list[PreparedTrial]) -> list[np.ndarray]:
+    """Simulated minus measured angles (n, 2) rad of each trial at `values`."""
+    return _residuals(engine.run((space, values, trial) for trial in trials), trials)
 
 
 def _flat(residuals: list[np.ndarray]) -> np.ndarray:
@@ -68,9 +72,7 @@ def jacobian(engine: Engine, space: ModelSpace, values, trials, base: np.ndarray
     simulated = engine.run(jobs)
     columns = []
     for i in range(values.size):
-        angles = simulated[i * len(trials):(i + 1) * len(trials)]
-        shifted = np.concatenate([(a - t.measured).ravel() for a, t in zip(angles, trials)])
-        shifted[~np.isfinite(shifted)] = _DIVERGED
+        shifted = _flat(_residuals(simulated[i * len(trials):(i + 1) * len(trials)], trials))
         columns.append((shifted - base) / steps[i])
     return np.column_stack(columns) if columns else np.zeros((base.size, 0))
 
@@ -109,9 +111,6 @@ class Fit:
     @property
     def heldout_rms_deg(self) -> float:
         return float(np.degrees(np.sqrt(self.heldout_sse / self.samples)))
-
-    def value(self, name: str) -> float:
-        return float(self.values[self.space.index(name)])
 
     def as_dict(self) -> dict[str, float]:
         return dict(zip(self.space.names, (float(v) for v in self.values)))
@@ -245,10 +244,7 @@ def heldout_residuals(engine: Engine, fit: Fit, trials: list[PreparedTrial], pri
     for k in range(n):
         best_objective, best = sse.sum() - sse[k] + penalty(values), fit.residuals[k]
         for f, fraction in enumerate(_LINE_FRACTIONS):
-            angles = simulated[k * per_fold + f * n:k * per_fold + (f + 1) * n]
-            residuals = [a - t.measured for a, t in zip(angles, trials)]
-            for r in residuals:
-                r[~np.isfinite(r)] = _DIVERGED
+            residuals = _residuals(simulated[k * per_fold + f * n:k * per_fold + (f + 1) * n], trials)
             objective = sum(float(np.sum(r ** 2)) for j, r in enumerate(residuals) if j != k) \
                 + penalty(values + fraction * steps[k])
             if objective < best_objective:

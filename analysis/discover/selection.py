@@ -141,9 +141,7 @@ def _score(engine, candidate: Candidate, current: Fit, trials) -> None:
     """Held-out error, its gain over the current model, identifiability and BIC."""
     fit = candidate.fit
     space = fit.space
-    intervals = fit.intervals()
-    candidate.identifiable = any(intervals[i, 0] > space.parameters[i].null + 1e-12 * (1 + abs(space.parameters[i].null))
-                                 for i in space.switches(candidate.name))
+    candidate.identifiable = _switched_on(fit, candidate.name)
     fit.heldout = heldout_residuals(engine, fit, trials, _prior(space, current.as_dict(), candidate.name))
     candidate.heldout_gain = 1.0 - fit.heldout_sse / current.heldout_sse
     candidate.bic = _bic(fit)
@@ -167,9 +165,11 @@ def _test(engine, candidate: Candidate, current: Fit, trials, alpha: float) -> N
     candidate.passes = not reasons
 
 
-def _survives(fit: Fit, name: str) -> bool:
+def _switched_on(fit: Fit, name: str) -> bool:
+    """Whether the 95 % interval of one of effect `name`'s switches excludes its null."""
     intervals = fit.intervals()
-    return any(intervals[i, 0] > fit.space.parameters[i].null for i in fit.space.switches(name))
+    return any(intervals[i, 0] > fit.space.parameters[i].null + 1e-12 * (1 + abs(fit.space.parameters[i].null))
+               for i in fit.space.switches(name))
 
 
 def run_round(engine: Engine, subject: Subject, current: Fit, effects: tuple[str, ...], pool: tuple[str, ...],
@@ -206,7 +206,7 @@ def run_round(engine: Engine, subject: Subject, current: Fit, effects: tuple[str
         progress(f"round {index}: {winner.name} against {runner_up.name}, fitted together")
         start = {**winner.fit.as_dict(), **runner_up.fit.as_dict()}
         pair = _joint_fit(engine, subject, effects + (winner.name, runner_up.name), refit_base, start, trials)
-        winner_survives, runner_survives = _survives(pair, winner.name), _survives(pair, runner_up.name)
+        winner_survives, runner_survives = _switched_on(pair, winner.name), _switched_on(pair, runner_up.name)
         if winner_survives and runner_survives:
             round_.note = f"{winner.name} and {runner_up.name} both hold when fitted together: separate effects"
         elif runner_survives and not winner_survives:

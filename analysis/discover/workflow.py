@@ -22,6 +22,7 @@ from fesloop.analysis.discover.selection import ALPHA, Selection, select
 from fesloop.analysis.discover.signatures import (misfit_segments, pooled_noise, residual_signatures,
                                                   signature_signals)
 from fesloop.analysis.discover.space import CANDIDATES, ModelSpace
+from fesloop.leg import layout
 from fesloop.leg.parameters import Subject
 from fesloop.leg.simulation import DEFAULT_MAX_STEP
 from fesloop.leg.trial import Trial
@@ -89,10 +90,10 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
             after = _accurate_angles(accurate, result, everything)
             baseline = selection.baseline
             refit_subject = baseline.space.subject_at(baseline.values)
-            refit = _accurate_angles(accurate, refit_subject, everything)
             # the signatures are read off the refitted base model's own states
             states = accurate.run(((ModelSpace(refit_subject, (), refit_base=False), np.zeros(0), t)
-                                   for t in fit_trials), full=True)
+                                   for t in everything), full=True)
+            refit = [s[:, layout.X_HIP_ANGLE:layout.X_KNEE_ANGLE + 1] for s in states]
             simulations = engine.simulations + accurate.simulations
             simulated_seconds = engine.simulated_seconds + accurate.simulated_seconds
     gaps = []
@@ -103,7 +104,7 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
                              after=after[k] - trial.measured, refit=refit[k] - trial.measured,
                              loto=None if is_held else loto[k], simulated_before=before[k], simulated_after=after[k]))
     noise = pooled_noise([g.after for g in gaps])
-    signals = [[signature_signals(s, t.time, t.levels, joint) for joint in (0, 1)] for s, t in zip(states, fit_trials)]
+    signals = [[signature_signals(s, t.time, t.levels, joint) for joint in (0, 1)] for s, t in zip(states[:len(fit_trials)], fit_trials)]
     signatures = residual_signatures([g.refit for g in gaps[:len(fit_trials)]], signals)
     segments = {g.trial.name: misfit_segments(g.trial.time, g.refit, noise) for g in gaps}
     return Discovery(model=model, result=result, selection=selection, gaps=gaps, noise_deg=float(np.degrees(noise)),
