@@ -25,13 +25,13 @@ reach, so one listening node is enough on one machine.
 from __future__ import annotations
 
 import json
-import queue
 import time
 from dataclasses import dataclass, field
 
 import zenoh
 
 from fesloop.errors import UserError
+from fesloop.nodes.inbox import Inbox
 
 __all__ = ["ZenohSettings", "zenoh_config", "NodeBus", "Inbound", "NodesUnreachable", "LIVELINESS_PREFIX"]
 
@@ -119,7 +119,7 @@ class NodeBus:
     control_topics: tuple[str, ...] = ("joint_state", "activation", "stim", "estop", "reference")
     wait_for: tuple[str, ...] = ()
     wait_timeout_s: float = 60.0
-    inbox: "queue.SimpleQueue[Inbound]" = field(default_factory=queue.SimpleQueue)
+    inbox: "Inbox[Inbound]" = field(default_factory=Inbox)  # not queue.SimpleQueue: see fesloop.nodes.inbox
 
     def __enter__(self) -> "NodeBus":
         config = zenoh_config(self.settings)
@@ -206,12 +206,7 @@ class NodeBus:
 
     def receive(self, timeout_s: float | None) -> Inbound | None:
         """The next inbound sample, waiting at most timeout_s (None: forever; 0: no wait)."""
-        try:
-            if timeout_s is not None and timeout_s <= 0:
-                return self.inbox.get_nowait()
-            return self.inbox.get(timeout=timeout_s)
-        except queue.Empty:
-            return None
+        return self.inbox.get(timeout_s)
 
     def drain(self, limit: int) -> list[tuple[str, bytes, int]]:
         """What waits in the batched subscriptions, at most `limit` samples, without waiting:

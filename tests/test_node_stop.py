@@ -1,0 +1,106 @@
+"""Nodes stop on SIGTERM whenever it arrives, over real Zenoh, each in its own process.
+
+A node's loop waits for its inbox with a timeout (`NodeBus.receive`: `queue.SimpleQueue.get`).
+CPython's SimpleQueue.get, interrupted by a signal whose handler runs until the wait's deadline
+has passed, recomputes a negative timeout and then waits forever (``_queuemodule.c``: a negative
+timeout means "block"). It bit one `fesloop demo` in seven: SIGTERM came while the stimulator
+(5 ms waits) was inside one, it never woke again, and the launcher killed it after 15 s.
+Stopping the process (SIGSTOP) during the wait and sending SIGTERM to its main thread before
+SIGCONT makes that race certain: the deadline has long passed when the handler returns. (Sent to
+the process, a signal that arrives while every thread is stopped goes to whichever thread wakes
+first, usually one of Zenoh's, and the main thread's wait is not interrupted at all.)
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+
+from fesloop.msgs.codec import decode
+from fesloop.msgs.types import Stimulation
+from fesloop.nodes.launcher import free_port
+from bus_helpers import open_peer, start_node, stop_node
+from session_configs import write_config
+
+MUSCLES = ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor")
+
+
+def signal_main_thread(pid: int, sig: int) -> None:
+    """Send `sig` to the main thread of process `pid` (thread id = pid), not to the process."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.tgkill(pid, pid, int(sig)) != 0:
+        raise OSError(ctypes.get_errno(), os.strerror(ctypes.get_errno()))
+
+
+def stop_while_waiting(process, *, stopped_s: float = 0.3, exit_timeout_s: float = 10.0) -> int | None:
+    """SIGTERM delivered to a node that was frozen in the middle of a wait; its exit code, or
+    None if it did not exit within exit_timeout_s (it is then killed)."""
+    os.kill(process.pid, signal.SIGSTOP)
+    try:
+        time.sleep(stopped_s)  # every wait's deadline passes meanwhile
+        signal_main_thread(process.pid, signal.SIGTERM)
+    finally:
+        os.kill(process.pid, signal.SIGCONT)
+    try:
+        return process.wait(timeout=exit_timeout_s)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+        return None
+
+
+@pytest.mark.parametrize("round_", range(3))
+def test_the_stimulator_stops_on_sigterm_even_in_the_middle_of_a_wait(tmp_path, round_):
+    config = write_config(tmp_path, "stop", mode="lockstep", recorder=False)
+    with open_peer() as peer:
+        process = start_node("stimulator", config, [peer.endpoint])
+        try:
+            peer.wait_alive("stimulator")
+            peer.drain()
+            code = stop_while_waiting(process)
+            delivered = [decode(Stimulation, payload) for payload, _ in peer.collect("stim", 1.0)]
+        finally:
+            stop_node(process)
+    assert code == 0, "the stimulator did not exit on SIGTERM"
+    assert delivered and all(getattr(delivered[-1], m).level == 0.0 for m in MUSCLES)  # zero on the way out
+
+
+def test_the_controller_stops_on_sigterm_even_in_the_middle_of_a_wait(tmp_path):
+    config = write_config(tmp_path, "stop", mode="lockstep", recorder=False)
+    stimulator_endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with open_peer() as peer:
+        stimulator = start_node("stimulator", config, [peer.endpoint], listen=stimulator_endpoint)
+        controller = None
+        try:
+            peer.wait_alive("stimulator")
+            controller = start_node("controller", config, [peer.endpoint, stimulator_endpoint])
+            peer.wait_alive("controller")
+            code = stop_while_waiting(controller)
+        finally:
+            if controller is not None:
+                stop_node(controller)
+            stop_node(stimulator)
+    assert code == 0, "the controller did not exit on SIGTERM"
+
+
+def test_the_inbox_is_fifo_across_threads_and_its_waits_end_on_time():
+    import threading
+
+    from fesloop.nodes.inbox import Inbox
+
+    inbox = Inbox()
+    assert inbox.get(0) is None and inbox.get(-1) is None
+    started = time.monotonic()
+    assert inbox.get(0.05) is None
+    assert 0.04 < time.monotonic() - started < 1.0
+    for producer in range(3):
+        threading.Thread(target=lambda p=producer: [inbox.put((p, i)) for i in range(2000)]).start()
+    taken = [inbox.get(5.0) for _ in range(6000)]
+    assert None not in taken and inbox.get(0.01) is None  # nothing lost, nothing left
+    for producer in range(3):
+        assert [i for p, i in taken if p == producer] == list(range(2000))  # each producer's order kept
