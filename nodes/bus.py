@@ -12,8 +12,10 @@ ways, chosen when the node is built:
   timestamp put on each sample as it arrives (timestamping is switched on for such a node).
   For a reader that wants throughput, not wake-ups: the recorder.
 - ``consults``: a Zenoh ring channel of one keeps only the newest sample, read when the loop
-  wants it (`latest`), never waking the node: for state that is only consulted (the
-  stimulator's lockstep clock).
+  wants it (`latest`), never waking the node: for state that is only consulted. `consult` and
+  `stop_consulting` declare and undeclare one while the node runs, for state it needs only at
+  times (the stimulator's lockstep clock, while activations are overdue): a subscription costs
+  its publisher a send and us a receive per sample even if we never read them.
 
 Config (the session config's ``[zenoh]`` table, see `fesloop.nodes.config`): the embedded
 default is peer mode on loopback with multicast scouting off; ``listen`` and ``connect`` take
@@ -155,9 +157,7 @@ class NodeBus:
             self._subscribers.append(subscriber)
             self._batches.append(subscriber)
         for topic in self.consults:
-            subscriber = self._session.declare_subscriber(f"{self.namespace}/{topic}", zenoh.handlers.RingChannel(1))
-            self._subscribers.append(subscriber)
-            self._latest[topic] = subscriber
+            self.consult(topic)
         # Declare ourselves alive only once the nodes we publish to are reachable: whoever waits
         # for our token then knows our messages reach them too (a token arrives only over a
         # direct link, after the declarations sent before it).
@@ -185,6 +185,8 @@ class NodeBus:
         # undeclare before close, or the process may hang at exit
         for subscriber in self._subscribers:
             subscriber.undeclare()
+        for topic in list(self._latest):
+            self.stop_consulting(topic)
         for publisher in self._publishers.values():
             publisher.undeclare()
         self._session.close()
@@ -226,9 +228,24 @@ class NodeBus:
                               stamp.get_time_as_ntp64().as_nanos() if stamp is not None else time.time_ns()))
         return taken
 
+    def consult(self, topic: str) -> None:
+        """Keep the newest sample of `topic` from now on, for `latest` (nothing if already kept).
+        Samples published before the declaration reaches the publisher are not seen."""
+        if topic not in self._latest:
+            self._latest[topic] = self._session.declare_subscriber(f"{self.namespace}/{topic}",
+                                                                   zenoh.handlers.RingChannel(1))
+
+    def stop_consulting(self, topic: str) -> None:
+        """Undeclare the subscription of `consult` (nothing if there is none)."""
+        subscriber = self._latest.pop(topic, None)
+        if subscriber is not None:
+            subscriber.undeclare()
+
     def latest(self, topic: str) -> bytes | None:
-        """The payload of the newest sample on a `consults` topic that was not read yet, or None."""
-        sample = self._latest[topic].try_recv()
+        """The payload of the newest sample on a consulted topic that was not read yet, or None
+        (also when the topic is not consulted now)."""
+        subscriber = self._latest.get(topic)
+        sample = None if subscriber is None else subscriber.try_recv()
         return None if sample is None else sample.payload.to_bytes()
 
     def alive_nodes(self, timeout_s: float = 0.5) -> set[str]:

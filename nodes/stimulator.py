@@ -12,10 +12,19 @@ The watchdog's clock: in ``realtime`` the wall clock (monotonic), as on a person
 ``lockstep`` the session's own time, tick / rate_hz of the newest joint state: a lockstep
 session runs as fast as the bus allows and may stall for longer than watchdog_ms on a busy
 machine without anything being wrong, and a wall-clock watchdog tripping there would make the
-session differ from its offline twin. The watchdog still trips in lockstep when the session
-advances watchdog_ms without a valid activation. The node consults ``joint_state`` (the newest
-sample waits in Zenoh, read on each pass of the loop, before each activation and each timer
-tick) rather than subscribing to it: it does not wake for it, nor decode every tick's.
+session differ from its offline twin. In lockstep the plant publishes tick k+1 only once the
+stimulation answering k has arrived (or its stim_timeout_ms has passed), so an activation for
+tick k says the session is at tick k: while activations come, they are the clock (one at most
+a tick ahead of the newest tick known is believed). The watchdog still trips in lockstep when
+the session advances watchdog_ms without a valid activation: when no activation has moved the
+clock for half the plant's stim_timeout_ms of wall time, before the plant can move on without
+an answer, or when one claimed an unbelievable tick, the node starts consulting ``joint_state``
+(the newest sample waits in a Zenoh ring, read on each pass of the loop) and stops again at the
+next believable activation (a malformed one carries no tick: it does not move the clock). It
+does not subscribe to every tick's joint state: that cost the plant a send and this node a
+receive per tick, for a clock that the activations already carry (measured in lockstep with the
+recorder: about 90 us of CPU a tick less in this node and 70 us in the plant, minimum of four
+interleaved runs each on the shared 2-core machine).
 """
 
 from __future__ import annotations
@@ -41,7 +50,12 @@ class StimulatorNode:
     def __init__(self, config: SessionConfig, publish):
         self.session_clock = config.mode == "lockstep"
         self.period_s = config.period_s
-        self.session_time_s = 0.0  # lockstep: model time of the newest joint state
+        self.session_tick = 0  # lockstep: the newest tick known, from activations or joint states
+        # lockstep: wall time without an activation that moved the clock after which the clock is
+        # read from the joint states instead; and whether an activation's tick was not believed
+        self.overdue_s = config.plant.stim_timeout_ms / 2e3
+        self.last_clock_wall_s = time.monotonic()
+        self.clock_in_doubt = False
         self.core = build_stimulator(config)
         self.core.arm()
         self.publish = publish
@@ -53,14 +67,32 @@ class StimulatorNode:
 
     def now(self) -> float:
         """The watchdog's clock, s (see the module docstring)."""
-        return self.session_time_s if self.session_clock else time.monotonic()
+        return self.session_tick * self.period_s if self.session_clock else time.monotonic()
+
+    def needs_joint_states(self) -> bool:
+        """Lockstep: the session clock must be read from the joint states now: no activation
+        has moved it for overdue_s of wall time, or one claimed a tick we could not believe."""
+        return self.clock_in_doubt or time.monotonic() - self.last_clock_wall_s > self.overdue_s
 
     def on_joint_state(self, payload: bytes) -> None:
         try:
             state = decode(JointState, payload)
         except DecodeError:
             return
-        self.session_time_s = max(self.session_time_s, state.tick * self.period_s)
+        self.session_tick = max(self.session_tick, state.tick)
+
+    def _clock_from(self, activation: Activation) -> None:
+        # The plant publishes tick k+1 only after it has the answer to k (or gave up waiting),
+        # so a believable activation is at most one tick ahead of the newest tick known. One
+        # further ahead (a lost activation, or a bad tick) does not move the clock: the joint
+        # states are consulted until an activation agrees with them again. Were any tick
+        # believed, one far ahead would stop the watchdog for that long.
+        if activation.tick <= self.session_tick + 1:
+            self.session_tick = max(self.session_tick, activation.tick)
+            self.last_clock_wall_s = time.monotonic()
+            self.clock_in_doubt = False
+        else:
+            self.clock_in_doubt = True
 
     def on_activation(self, payload: bytes, now_s: float) -> None:
         try:
@@ -70,6 +102,9 @@ class StimulatorNode:
             delivered = self.core.apply(None, now_s)  # malformed: the core answers with zero output
         else:
             self.last_tick = activation.tick
+            if self.session_clock:  # it answers the newest joint state: its tick is the session's
+                self._clock_from(activation)
+                now_s = self.now()
             delivered = self.core.apply([getattr(activation, m) for m in MUSCLES], now_s)
         self.send(delivered)
 
@@ -130,7 +165,6 @@ def run_stimulator(config: SessionConfig) -> int:
     with NodeBus("stimulator", config.zenoh, namespace=config.namespace,
                  publishes=("stim", "stimulator/status", "diagnostics"),
                  subscribes=("activation", "estop"),
-                 consults=("joint_state",) if config.mode == "lockstep" else (),
                  wait_for=config.peers_of("stimulator"), wait_timeout_s=config.plant.start_timeout_s) as bus:
         node = StimulatorNode(config, bus.put)
         try:
@@ -138,8 +172,13 @@ def run_stimulator(config: SessionConfig) -> int:
             last_activation_ns = None
             while not stop.is_set():
                 inbound = bus.receive(timer_s)
-                if node.session_clock and (state := bus.latest("joint_state")) is not None:
-                    node.on_joint_state(state)
+                if node.session_clock:
+                    if node.needs_joint_states():
+                        bus.consult("joint_state")
+                        if (state := bus.latest("joint_state")) is not None:
+                            node.on_joint_state(state)
+                    else:
+                        bus.stop_consulting("joint_state")
                 now_s = node.now()
                 if inbound is not None and inbound.topic == "activation":
                     node.on_activation(inbound.payload, now_s)

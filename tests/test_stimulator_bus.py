@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import queue
 import random
 import signal
 import time
@@ -182,3 +183,48 @@ def test_killed_controller_means_zero_output_within_the_watchdog(stimulator_conf
     # from the kill, not from the last activation: an upper bound, plus delivery on loopback
     assert zero_at - killed <= watchdog_s + tick_s + 0.030
     assert "watchdog" in faults
+
+
+def test_in_lockstep_the_watchdog_counts_session_time_from_the_joint_states(tmp_path):
+    """Lockstep: the watchdog's clock is the session's (tick / rate_hz). While activations come,
+    nothing trips however slowly the session runs; when they stop and the plant goes on (one tick
+    per stim_timeout_ms, as a lockstep plant does without answers), it trips once the joint states
+    have advanced watchdog_ms past the last valid activation, and not before; an activation's
+    tick far ahead of the session's does not move the clock."""
+    config = write_config(tmp_path, "lockstep-watchdog", mode="lockstep", recorder=False,
+                          stimulator="watchdog_ms = 100", plant="stim_timeout_ms = 60")
+
+    def joint_state(tick):
+        return json.dumps({"seq": tick, "stamp_ns": time.time_ns(), "tick": tick,
+                           "hip": {"angle": 0.0, "velocity": 0.0}, "knee": {"angle": 0.5, "velocity": 0.0}}).encode()
+
+    with open_peer() as peer:
+        process = start_node("stimulator", config, [peer.endpoint])
+        try:
+            peer.wait_alive("stimulator")
+            for tick in range(20):  # 10 ticks of session time in 0.5-2 s of wall time: never a trip
+                peer.put("joint_state", joint_state(tick))
+                peer.put("activation", activation_payload(tick, tick, [0.3] * 4))
+                time.sleep(0.1 if tick % 5 == 4 else 0.01)
+            answered = stims(peer.collect("stim", 0.3))
+            assert answered and answered[-1].tick == 19 and answered[-1].knee_extensor.level > 0.2
+            # a last activation from far in the future: believed, it would blind the watchdog
+            peer.put("activation", activation_payload(20, 10**9, [0.3] * 4))
+            time.sleep(0.05)
+            tripped_after = None
+            for tick in range(20, 40):  # the controller is gone; the plant goes on
+                peer.put("joint_state", joint_state(tick))
+                end = time.monotonic() + 0.06
+                while (remaining := end - time.monotonic()) > 0:
+                    try:
+                        topic, payload, _ = peer.inbox.get(timeout=remaining)
+                    except queue.Empty:
+                        break
+                    if topic == "stimulator/status" and "watchdog" in decode(StimulatorStatus, payload).faults:
+                        tripped_after = tripped_after or tick
+                    if topic == "stim" and tripped_after is not None:
+                        assert all(getattr(decode(Stimulation, payload), m).level == 0.0 for m in MUSCLES)
+        finally:
+            stop_node(process)
+    # the last valid activation answered tick 19: 100 ms of session time later is tick 29
+    assert tripped_after == 29
