@@ -9,7 +9,10 @@
    tick period deviation p99, late stimulations, state-to-stimulation latency p50/p99.
 3. Lockstep: closed-loop ticks per second (three hops a tick: plant -> controller ->
    stimulator -> plant), with the recorder (from the recording's receive times) and without
-   it (from the plant's own loop time), and their ratio to the floor's 1.5 round trips per tick.
+   it (from the plant's own loop time), and their ratio to the floor's 1.5 round trips per tick;
+   and the CPU time per tick of each node process (all its threads, from /proc, over the loop's
+   own time span: `node_cpu.py`), against the floor's CPU for 1.5 round trips (both processes).
+   On a shared machine the CPU per tick is the figure to compare; ticks/s follows the load.
 Prints every figure with its ratio to the floor measured in the same run, and the machine's
 load average when it was measured (the machine may be shared).
 """
@@ -28,6 +31,8 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from node_cpu import NodeCpu, process_cpu_s  # noqa: E402 - the benchmarks folder is no package
 SUBJECT = REPO / "subjects" / "default.toml"
 
 ECHO = textwrap.dedent("""
@@ -76,7 +81,10 @@ def ping_pong(count: int = 3000) -> dict:
                     raise RuntimeError("echo process did not come up")
             payload = b"x" * 100
             rtts = []
+            cpu_start = None
             for index in range(count + 200):
+                if index == 200:  # warm-up done
+                    cpu_start = time.process_time() + process_cpu_s(echo.pid)
                 sent = time.perf_counter_ns()
                 pub.put(payload)
                 try:
@@ -85,6 +93,7 @@ def ping_pong(count: int = 3000) -> dict:
                     continue
                 if index >= 200:  # warm-up
                     rtts.append(received - sent)
+            cpu_s = time.process_time() + process_cpu_s(echo.pid) - cpu_start
             pub.put(b"stop")
         finally:
             echo.wait(timeout=10)
@@ -92,7 +101,8 @@ def ping_pong(count: int = 3000) -> dict:
             pub.undeclare()
     values = np.array(rtts) / 1e3
     return {"samples": int(values.size), "p50_us": float(np.percentile(values, 50)),
-            "p99_us": float(np.percentile(values, 99)), "max_us": float(values.max())}
+            "p99_us": float(np.percentile(values, 99)), "max_us": float(values.max()),
+            "cpu_us": cpu_s / count * 1e6}  # both processes, per round trip
 
 
 def load() -> str:
@@ -124,30 +134,44 @@ def write_config(directory: Path, name: str, mode: str, rate_hz: float, seconds:
     return config
 
 
-def plant_loop(launch_result) -> tuple[int, float]:
-    """Ticks and loop seconds from the plant's last line ("plant: N ticks in S s, ...")."""
-    match = re.search(r"plant: (\d+) ticks in ([0-9.]+) s", launch_result.stdout.get("plant", ""))
+def plant_loop(launch_result) -> tuple[int, float, float]:
+    """Ticks, loop seconds and loop start (unix s) from the plant's last line
+    ("plant: N ticks in S s from unix T, ...")."""
+    match = re.search(r"plant: (\d+) ticks in ([0-9.]+) s from unix ([0-9.]+)", launch_result.stdout.get("plant", ""))
     if match is None:
         raise RuntimeError(f"no tick count in the plant's output: {launch_result.stdout.get('plant')!r}")
-    return int(match.group(1)), float(match.group(2))
+    return int(match.group(1)), float(match.group(2)), float(match.group(3))
 
 
-def lockstep_without_recorder(directory: Path, ticks: int) -> tuple[int, float]:
+def lockstep_without_recorder(directory: Path, ticks: int) -> tuple[int, float, dict]:
+    """Ticks, plant loop seconds, CPU us per tick per node."""
     from fesloop.nodes.launcher import launch
 
     config = write_config(directory, "lockstep-norec", "lockstep", 100, ticks / 100, recorder=False)
-    return plant_loop(launch(config, progress=lambda *_: None))
+    with NodeCpu(os.getpid()) as cpu:  # the launcher runs in this process: the nodes are our children
+        ticks, loop_s, start = plant_loop(launch(config, progress=lambda *_: None))
+    return ticks, loop_s, cpu.per_tick_us(start, start + loop_s, ticks - 1)
 
 
-def session(directory: Path, name: str, mode: str, rate_hz: float, seconds: float) -> dict:
+def session(directory: Path, name: str, mode: str, rate_hz: float, seconds: float) -> tuple[dict, NodeCpu]:
+    """The summary of a `fesloop run` session, and its nodes' CPU samples."""
     config = write_config(directory, name, mode, rate_hz, seconds)
     summary_path = directory / f"{name}.json"
     started = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "fesloop.cli", "run", str(config), "--json", str(summary_path)], check=True,
-                   stdout=subprocess.DEVNULL, timeout=seconds * 20 + 300)
+    process = subprocess.Popen([sys.executable, "-m", "fesloop.cli", "run", str(config), "--json", str(summary_path)],
+                               stdout=subprocess.DEVNULL)
+    with NodeCpu(process.pid) as cpu:
+        if process.wait(timeout=seconds * 20 + 300) != 0:
+            raise RuntimeError(f"fesloop run {config} exited with {process.returncode}")
     summary = json.loads(summary_path.read_text())
     summary["wall_s"] = time.perf_counter() - started
-    return summary
+    return summary, cpu
+
+
+def cpu_line(per_tick: dict, floor_us: float) -> str:
+    total = sum(per_tick.values())
+    nodes = ", ".join(f"{name} {us:.0f}" for name, us in per_tick.items())
+    return f"CPU per tick: {nodes} = {total:.0f} us ({total / floor_us:.2f}x the floor's {floor_us:.0f} us for 3 hops)"
 
 
 def main() -> int:
@@ -160,12 +184,14 @@ def main() -> int:
 
     floor = ping_pong()
     print(f"floor: Zenoh ping-pong between two processes, 100 B: p50 {floor['p50_us']:.0f} us, "
-          f"p99 {floor['p99_us']:.0f} us, max {floor['max_us']:.0f} us ({floor['samples']} round trips); {load()}")
+          f"p99 {floor['p99_us']:.0f} us, max {floor['max_us']:.0f} us ({floor['samples']} round trips), "
+          f"CPU {floor['cpu_us']:.0f} us a round trip (both processes); {load()}")
     one_tick_floor_us = 1.5 * floor["p50_us"]  # three hops = one and a half round trips
+    one_tick_cpu_floor_us = 1.5 * floor["cpu_us"]
     with tempfile.TemporaryDirectory(prefix="bench-loop-") as tmp:
         directory = Path(tmp)
         for rate in (100, 500) if args.only != "lockstep" else ():
-            result = session(directory, f"realtime{rate}", "realtime", rate, seconds)
+            result, _ = session(directory, f"realtime{rate}", "realtime", rate, seconds)
             latency = result["latency_us"]
             print(f"realtime {rate} Hz, {seconds:g} s, recorder on: {result['ticks']} ticks, "
                   f"late {result['late']}, missed {result['missed']}; "
@@ -177,12 +203,13 @@ def main() -> int:
             return 0
         ticks = 3000 if args.quick else 12000
         floor_rate = 1e6 / one_tick_floor_us
-        bare_ticks, bare_s = lockstep_without_recorder(directory, ticks)
+        bare_ticks, bare_s, bare_cpu = lockstep_without_recorder(directory, ticks)
         bare_rate = (bare_ticks - 1) / bare_s
         print(f"lockstep, recorder off: {bare_ticks} ticks in {bare_s:.2f} s (plant loop) = {bare_rate:.0f} ticks/s "
               f"({bare_rate / floor_rate:.2f}x the floor of {floor_rate:.0f} ticks/s at 1.5 round trips a tick); "
               f"{load()}")
-        result = session(directory, "lockstep", "lockstep", 100, ticks / 100)
+        print(f"  {cpu_line(bare_cpu, one_tick_cpu_floor_us)}")
+        result, cpu = session(directory, "lockstep", "lockstep", 100, ticks / 100)
         from fesloop.analysis.recording import read_session
 
         recording = read_session(result["recording"])
@@ -192,6 +219,8 @@ def main() -> int:
         print(f"lockstep, recorder on: {len(states)} ticks in {span_s:.2f} s (recorded receive times) = "
               f"{rate:.0f} ticks/s ({rate / floor_rate:.2f}x the floor of {floor_rate:.0f} ticks/s); "
               f"latency p50 {result['latency_us']['p50']} us; {load()}")
+        per_tick = cpu.per_tick_us(states[0].log_time_ns / 1e9, states[-1].log_time_ns / 1e9, len(states) - 1)
+        print(f"  {cpu_line(per_tick, one_tick_cpu_floor_us)}")
     return 0
 
 

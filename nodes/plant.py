@@ -177,6 +177,7 @@ def run_plant(config: SessionConfig) -> int:
                  wait_timeout_s=config.plant.start_timeout_s) as bus:
         node = PlantNode(config, bus, stop)
         freeze_startup_heap()
+        started_unix = time.time()  # printed: benchmarks read the nodes' CPU over the loop's span
         started = time.perf_counter()
         if config.mode == "lockstep":
             node.run_lockstep()
@@ -185,6 +186,6 @@ def run_plant(config: SessionConfig) -> int:
         elapsed_s = time.perf_counter() - started
         node.publish_diagnostics(final=True)
         time.sleep(0.05)  # express publications leave at once; give the transport a moment
-    print(f"plant: {node.ticks_published} ticks in {elapsed_s:.3f} s, late {node.late}, missed {node.missed}, "
-          f"rejected {node.rejected}")
+    print(f"plant: {node.ticks_published} ticks in {elapsed_s:.3f} s from unix {started_unix:.3f}, late {node.late}, "
+          f"missed {node.missed}, rejected {node.rejected}")
     return 0
