@@ -7,6 +7,14 @@ ways, chosen when the node is built:
 - ``subscribes``: Zenoh callbacks do one thing, hand (topic, payload, receive time) to the
   node's own thread through one FIFO inbox, which the loop waits on (`receive`). No logic and no
   Zenoh call ever runs inside a callback.
+- ``waits_on``: the one topic a loop answers (the controller's joint_state, in lockstep the
+  stimulator's activation and the plant's stim) waits in a Zenoh (Rust) FIFO channel and the
+  node's own thread blocks in it directly (`receive` too): no Python callback thread between
+  Zenoh and the loop. A callback subscriber costs a thread hand-off per sample: measured, its
+  thread took 30-35 us of CPU a tick in each node, and the hop is on the loop's critical path.
+  A `Waker` wakes the wait every ``wake_period_s`` and whenever the inbox (the other topics,
+  queries) gets something, so timers, other inputs and stop requests are seen; a timeout thus
+  ends up to about one wake period late.
 - ``batched``: samples wait in a Zenoh (Rust) FIFO channel, with no Python and no GIL per
   sample until the loop takes them all at once (`drain`); the receive time is the Zenoh
   timestamp put on each sample as it arrives (timestamping is switched on for such a node).
@@ -34,10 +42,12 @@ import zenoh
 
 from fesloop.errors import UserError
 from fesloop.nodes.inbox import Inbox
+from fesloop.nodes.waker import Waker
 
 __all__ = ["ZenohSettings", "zenoh_config", "NodeBus", "Inbound", "NodesUnreachable", "LIVELINESS_PREFIX"]
 
 LIVELINESS_PREFIX = "@node"
+_DELETE = zenoh.SampleKind.DELETE
 LEASE_MS = 2000  # a crashed node's liveliness token disappears after this (Zenoh's default: 10 s)
 # Zenoh's default transmission queue holds 2 batches per priority and drops (DROP congestion
 # control) after waiting 1 ms for room. An express message is a batch of its own, so a sender
@@ -49,6 +59,8 @@ WAIT_BEFORE_DROP_US = 2000
 # Samples a batched subscription holds before Zenoh's receive thread waits for the reader (a
 # full FIFO blocks it, and then senders drop): 2.6 s of the recorder's 50,000 msg/s.
 BATCH_CAPACITY = 1 << 17
+# Samples of the `waits_on` topic that may wait for the loop (one a tick is the normal case).
+DIRECT_CAPACITY = 1024
 
 
 @dataclass(frozen=True)
@@ -118,6 +130,8 @@ class NodeBus:
     serves: tuple[str, ...] = ()  # queryables: requests land in the inbox like samples
     batched: tuple[str, ...] = ()  # read with `drain` (see the module docstring)
     consults: tuple[str, ...] = ()  # read with `latest`
+    waits_on: str | None = None  # read with `receive`, straight from Zenoh (see the module docstring)
+    wake_period_s: float = 0.1  # waits_on: the longest a wait goes without looking at the clock
     control_topics: tuple[str, ...] = ("joint_state", "activation", "stim", "estop", "reference")
     wait_for: tuple[str, ...] = ()
     wait_timeout_s: float = 60.0
@@ -134,16 +148,26 @@ class NodeBus:
         self._subscribers = []
         self._batches = []
         self._latest = {}
+        self._direct = self._waker = None
         prefix_length = len(self.namespace) + 1
         inbox = self.inbox
+        put = inbox.put
+        if self.waits_on is not None:
+            key = f"{self.namespace}/{self.waits_on}"
+            self._direct = self._session.declare_subscriber(key, zenoh.handlers.FifoChannel(DIRECT_CAPACITY))
+            self._waker = waker = Waker(self._session, key, self.wake_period_s)
 
-        def hand_over(sample, _put=inbox.put, _cut=prefix_length):
+            def put(inbound, _put=inbox.put, _poke=waker.poke):  # the loop may be waiting in Zenoh
+                _put(inbound)
+                _poke()
+
+        def hand_over(sample, _put=put, _cut=prefix_length):
             _put(Inbound(str(sample.key_expr)[_cut:], sample.payload.to_bytes(), time.time_ns(),
                          time.monotonic_ns()))
 
         for topic in self.publishes:
             self._publishers[topic] = self._declare_publisher(topic)
-        def hand_over_query(query, _put=inbox.put, _cut=prefix_length):
+        def hand_over_query(query, _put=put, _cut=prefix_length):
             payload = query.payload.to_bytes() if query.payload is not None else b""
             _put(Inbound(str(query.key_expr)[_cut:], payload, time.time_ns(), time.monotonic_ns(), query))
 
@@ -183,6 +207,9 @@ class NodeBus:
 
     def _close(self) -> None:
         # undeclare before close, or the process may hang at exit
+        if self._waker is not None:
+            self._waker.close()
+            self._direct.undeclare()
         for subscriber in self._subscribers:
             subscriber.undeclare()
         for topic in list(self._latest):
@@ -207,8 +234,29 @@ class NodeBus:
         inbound.query.drop()
 
     def receive(self, timeout_s: float | None) -> Inbound | None:
-        """The next inbound sample, waiting at most timeout_s (None: forever; 0: no wait)."""
-        return self.inbox.get(timeout_s)
+        """The next inbound sample, waiting at most timeout_s (None: forever; 0: no wait), or
+        None. With `waits_on`, the inbox first, then the direct topic; a wait then ends at the
+        first wake-up after timeout_s (up to about one wake_period_s late)."""
+        if self._direct is None:
+            return self.inbox.get(timeout_s)
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        no_wait = deadline is not None and timeout_s <= 0
+        waker = self._waker
+        waker.armed = not no_wait  # before the inbox is looked at: a poke after that wakes the wait
+        try:
+            while True:
+                inbound = self.inbox.get(0)
+                if inbound is not None:
+                    return inbound
+                sample = self._direct.try_recv() if no_wait else self._direct.recv()
+                if sample is None:
+                    return None
+                if sample.kind != _DELETE:  # a DELETE is the waker's (see fesloop.nodes.waker)
+                    return Inbound(self.waits_on, sample.payload.to_bytes(), time.time_ns(), time.monotonic_ns())
+                if no_wait or (deadline is not None and time.monotonic() >= deadline):
+                    return None
+        finally:
+            waker.armed = False
 
     def drain(self, limit: int) -> list[tuple[str, bytes, int]]:
         """What waits in the batched subscriptions, at most `limit` samples, without waiting:

@@ -129,7 +129,7 @@ def run_controller(config: SessionConfig) -> int:
     freeze_startup_heap()
     with NodeBus("controller", config.zenoh, namespace=config.namespace,
                  publishes=("activation", "reference", "diagnostics", "controller/event"),
-                 subscribes=("joint_state",), serves=("controller/swap",), wait_for=config.peers_of("controller"),
+                 waits_on="joint_state", serves=("controller/swap",), wait_for=config.peers_of("controller"),
                  wait_timeout_s=config.plant.start_timeout_s) as bus:
         while not stop.is_set():
             inbound = bus.receive(0.1)

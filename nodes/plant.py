@@ -172,8 +172,12 @@ class PlantNode:
 def run_plant(config: SessionConfig) -> int:
     stop = stop_on_signals()
     prefer_short_waits()  # before the Zenoh session: its threads inherit it
+    # lockstep: the loop waits on stim straight from Zenoh (the throughput case; its timeout may end
+    # a wake period late); realtime keeps the inbox's exact timed waits for its deadlines
+    lockstep = config.mode == "lockstep"
     with NodeBus("plant", config.zenoh, namespace=config.namespace, publishes=("joint_state", "diagnostics"),
-                 subscribes=("stim",), wait_for=config.peers_of("plant"),
+                 subscribes=() if lockstep else ("stim",), waits_on="stim" if lockstep else None,
+                 wake_period_s=min(0.02, config.plant.stim_timeout_ms / 4e3), wait_for=config.peers_of("plant"),
                  wait_timeout_s=config.plant.start_timeout_s) as bus:
         node = PlantNode(config, bus, stop)
         freeze_startup_heap()

@@ -162,9 +162,13 @@ def run_stimulator(config: SessionConfig) -> int:
     last_report = time.monotonic()
     # before our liveliness token tells the plant to start: a full collection takes 20-60 ms
     freeze_startup_heap()
+    # lockstep: the loop waits on activations straight from Zenoh (the throughput case); realtime
+    # keeps the inbox's exact timed waits for the wall-clock watchdog
+    lockstep = config.mode == "lockstep"
     with NodeBus("stimulator", config.zenoh, namespace=config.namespace,
                  publishes=("stim", "stimulator/status", "diagnostics"),
-                 subscribes=("activation", "estop"),
+                 subscribes=("estop",) if lockstep else ("activation", "estop"),
+                 waits_on="activation" if lockstep else None, wake_period_s=timer_s,
                  wait_for=config.peers_of("stimulator"), wait_timeout_s=config.plant.start_timeout_s) as bus:
         node = StimulatorNode(config, bus.put)
         try:

@@ -91,7 +91,9 @@ def test_whatever_arrives_what_leaves_is_within_limits(stimulator_config):
                 assert channel.pulse_width_us == 0.0 and channel.current_ma == 0.0
 
 
-def test_malformed_activation_gives_zero_and_estop_latches_until_reset(stimulator_config):
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])  # lockstep: activations read straight from Zenoh
+def test_malformed_activation_gives_zero_and_estop_latches_until_reset(tmp_path, mode):
+    stimulator_config = write_config(tmp_path, "stim", mode=mode, recorder=False, stimulator=STIMULATOR)
     with open_peer() as peer:
         process = start_node("stimulator", stimulator_config, [peer.endpoint])
         try:

@@ -1,0 +1,52 @@
+"""Wakes a node's thread that waits straight on a Zenoh FIFO channel (`NodeBus` ``waits_on``).
+
+Zenoh's `Handler.recv()` blocks with no timeout, so a loop that waits in it would never see its
+timer, its other inputs or a stop request. The waker is a thread of ours that, every period
+and whenever it is poked (something landed in the node's inbox), publishes a DELETE on the very
+key the loop waits on, with ``allowed_destination=SESSION_LOCAL``: Zenoh delivers it only to
+this session's subscribers, on the waker's thread, into the FIFO, and `recv()` returns. The
+loop treats any DELETE there as "look at the clock and the inbox" (our publishers only ever
+PUT; a DELETE from elsewhere is just one more wake-up). No Zenoh call runs in a Zenoh callback:
+a callback only pokes (sets an event). The waker publishes only while the loop has said it is
+waiting (`armed`): a FIFO full of wake-ups (a loop busy elsewhere, start-up) would block
+Zenoh's receive thread.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import zenoh
+
+__all__ = ["Waker"]
+
+
+class Waker:
+    def __init__(self, session: zenoh.Session, key: str, period_s: float):
+        self.period_s = period_s
+        self._publisher = session.declare_publisher(key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        self._poked = threading.Event()
+        self._closed = False
+        self.armed = False  # set by the loop before it looks at its inbox and waits, cleared after
+        self._thread = threading.Thread(target=self._run, name=f"waker {key}", daemon=True)
+        self._thread.start()
+
+    def poke(self) -> None:
+        """Wake the loop now (any thread; no Zenoh call)."""
+        self._poked.set()
+
+    def _run(self) -> None:
+        while True:
+            self._poked.wait(self.period_s)
+            self._poked.clear()
+            if self._closed:
+                return
+            if self.armed:
+                self._publisher.delete()
+
+    def close(self) -> None:
+        """Stop the thread (call from the loop's thread, not while it waits) and undeclare."""
+        self._closed = True
+        self._poked.set()
+        self._thread.join()
+        self._publisher.undeclare()
