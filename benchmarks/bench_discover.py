@@ -6,7 +6,7 @@
 Data: tests/hidden_legs.py's fit set (8 trials, 230 s at 100 Hz: three whole-leg drops, a
 knee drop, intermittent hamstrings, quadriceps/hamstrings alternation, a quadriceps staircase,
 hip bursts; 0.5 deg of goniometer noise), from a truth leg with the effect hidden. discover
-runs with all five candidates and the base refit, as `fesloop discover` does.
+runs with all six candidates and the base refit, as `fesloop discover` does.
 
 Prints, per truth and seed: the effects named, the held-out gap (5 trials never given to
 discover) of the given and of the resulting model, and the wall time. The baseline measured in

@@ -91,7 +91,7 @@ def net_torques(p, codes, par_offsets, state_offsets, epar, x, activation, hip_t
         tau = eq.muscle_torque(a, p[base + MUS_A0], p[base + MUS_A1], p[base + MUS_A2],
                                p[base + MUS_B1], p[base + MUS_B2], angle, velocity)
         if codes.size:
-            tau *= hooks.gain(codes, par_offsets, state_offsets, epar, x, m)
+            tau *= hooks.gain(codes, par_offsets, state_offsets, epar, x, m, a)
         if m % 2 == 1:  # MUSCLE_FLEXION_SIGN: flexors at even indices, extensors at odd
             tau = -tau
         if on_hip:

@@ -2,9 +2,10 @@
 
 A *truth* is the default subject plus one or more effects the nominal model lacks, each written
 out here again, independently of `fesloop.leg.effects` (the product's effect hooks are never
-called for the truth): our own five forms, typed again from the effect modules' docstrings, and
-five other functional forms of the same physical effects, because real legs do not follow our
-equations. `TRUTHS` maps each truth to the candidate effect `discover` should name.
+called for the truth): our own six forms, typed again from the effect modules' docstrings, and
+six other functional forms of the same physical effects, because real legs do not follow our
+equations (two of fatigue: Xia and Frey Law's three compartments with their recruitment drive,
+and Ding's force-driven fatigue). `TRUTHS` maps each truth to the candidate effect `discover` should name.
 
 The base dynamics are the product's: this module's RK4 (1 ms steps, landing on every 10 ms
 sample) calls the compiled scalar functions of `fesloop.leg.equations` for Eq. 1, 3-7, and the
@@ -54,8 +55,8 @@ _SUBSTEPS = int(round(PERIOD / STEP))
 # 3-8 deg RMS against the nominal model (see `gap_report`) while staying physiological.
 
 _FRICTION, _STRIBECK, _FATIGUE, _FATIGUE_3C, _REFLEX, _REFLEX_FB, _HYSTERESIS, _DAHL, _RECRUIT, \
-    _RECRUIT_TS = range(10)
-_N_CODES = 10
+    _RECRUIT_TS, _RESERVE, _DING = range(12)
+_N_CODES = 12
 _N_SLOTS = 8
 
 
@@ -79,6 +80,9 @@ FORMS: dict[str, Form] = {
     "fatigue": Form(_FATIGUE, (("fatigue_rate", 0.08), ("recovery_time", 30.0), ("floor", 0.3)),
                     n_states=4, rested=1.0,
                     doc="dp/dt = (p_min - p) A k + (1 - p)(1 - A)/T_rec per muscle; torque x p"),
+    "fatigue_reserve": Form(_RESERVE, (("fatigue_rate", 0.15), ("recovery_time", 25.0)), n_states=4, rested=1.0,
+                            doc="dr/dt = -k min(A, r) + (1 - r)/T_rec per muscle; torque at activation "
+                                "min(A, r) (a hard min)"),
     "stretch_reflex": Form(_REFLEX, (("threshold", 1.0), ("gain", 2.0), ("delay", 0.06)), n_states=2,
                            doc="knee muscle m: dr/dt = (G max(0, v_stretch - v_th) - r)/T; "
                                "extensor's r extends, flexor's flexes"),
@@ -94,13 +98,26 @@ FORMS: dict[str, Form] = {
                                           ("hip_viscous", 0.3), ("knee_viscous", 0.15)),
                               doc="tau_j = -(Fc_j + (Fs_j - Fc_j) exp(-(v_j/v_st)^2)) tanh(v_j/eps) "
                                   "- b_j v_j"),
-    "fatigue_three_compartment": Form(_FATIGUE_3C, (("fatigue_rate", 0.14), ("recovery_rate", 0.045)),
-                                      n_states=4,
-                                      doc="Xia & Frey Law: resting M_R, active M_A, fatigued M_F "
-                                          "fractions per muscle, target = activation A; in the limit "
-                                          "of fast recruitment (L -> inf) M_A = min(A, 1 - M_F), "
-                                          "M_R = 1 - M_A - M_F, dM_F/dt = F M_A - R M_F; torque uses "
-                                          "M_A for A (full force until the rested pool runs out)"),
+    "fatigue_three_compartment": Form(_FATIGUE_3C, (("fatigue_rate", 0.14), ("recovery_rate", 0.045),
+                                                    ("recruit_rate", 100.0), ("release_rate", 100.0)),
+                                      n_states=8,
+                                      doc="Xia & Frey Law 2008: resting M_R, active M_A, fatigued M_F "
+                                          "fractions per muscle, M_R = 1 - M_A - M_F, target = activation "
+                                          "A; a recruitment drive C moves units between rest and work: "
+                                          "C = L_D (A - M_A) if M_A < A and M_R > A - M_A, L_D M_R if "
+                                          "M_A < A otherwise, L_R (A - M_A) if M_A >= A; "
+                                          "dM_A/dt = C - F M_A, dM_F/dt = F M_A - R M_F; torque uses M_A "
+                                          "for A (full force until the rested pool runs out). "
+                                          "L_D = L_R = 100/s: FES recruits units with the pulse, not through "
+                                          "a voluntary drive (Xia's 10/s), and Eq. 2 already holds the "
+                                          "activation's lag; at 10/s the drive's 0.1 s lag alone is 4.8 of "
+                                          "the 5.3 deg held-out gap, an activation error, not fatigue"),
+    "fatigue_ding": Form(_DING, (("fatigue_time", 40.0), ("force_rate", 0.06), ("reference_torque", 30.0)),
+                         n_states=4, rested=1.0,
+                         doc="Ding et al. 2003, its force-scaling factor: dA/dt = (1 - A)/tau_fat "
+                             "- alpha tau_m/tau_ref per muscle, tau_m the muscle's own torque (with A): "
+                             "fatigue driven by the force made, so a muscle tires more where it is "
+                             "strong, and recovery runs all the time; torque x A"),
     "reflex_force_feedback": Form(_REFLEX_FB, (("transport_delay", 0.04), ("threshold", 0.8),
                                                ("gain", 0.08), ("length_gain", 1.0),
                                                ("natural_frequency", 20.0)), n_states=4,
@@ -120,11 +137,13 @@ FORMS: dict[str, Form] = {
 TRUTHS: dict[str, str] = {
     "none": "none",
     "fatigue": "fatigue",
+    "fatigue_reserve": "fatigue_reserve",
     "stretch_reflex": "stretch_reflex",
     "passive_hysteresis": "passive_hysteresis",
     "joint_friction": "joint_friction",
     "recruitment_nonlinearity": "recruitment_nonlinearity",
-    "fatigue_three_compartment": "fatigue",
+    "fatigue_three_compartment": "fatigue_reserve",
+    "fatigue_ding": "fatigue",
     "reflex_force_feedback": "stretch_reflex",
     "friction_stribeck": "joint_friction",
     "hysteresis_dahl": "passive_hysteresis",
@@ -260,7 +279,9 @@ def _rates(p, on, table, so, x, act, row, hip_ext, knee_ext, t, t0, h, knee_angl
         on_hip = m < 2
         a = act[row, m]
         if on[_FATIGUE_3C]:  # the active compartment replaces the activation
-            a = min(a, 1.0 - x[so[_FATIGUE_3C] + m])
+            a = x[so[_FATIGUE_3C] + m]
+        if on[_RESERVE]:
+            a = min(a, x[so[_RESERVE] + m])
         if on[_REFLEX_FB] and m >= 2:
             a = min(a + x[so[_REFLEX_FB] + 2 * (m - 2)], 1.0)
         a = a if a > 0.0 else 0.0
@@ -268,6 +289,10 @@ def _rates(p, on, table, so, x, act, row, hip_ext, knee_ext, t, t0, h, knee_angl
                                p[base + MUS_B2], hip if on_hip else knee, hip_v if on_hip else knee_v)
         if on[_FATIGUE]:
             tau *= x[so[_FATIGUE] + m]
+        if on[_DING]:
+            tau *= x[so[_DING] + m]
+            dx[so[_DING] + m] = ((1.0 - x[so[_DING] + m]) / table[_DING, 0]
+                                 - table[_DING, 1] * tau / table[_DING, 2])
         if m % 2 == 1:
             tau = -tau
         if on_hip:
@@ -314,13 +339,26 @@ def _rates(p, on, table, so, x, act, row, hip_ext, knee_ext, t, t0, h, knee_angl
         for m in range(4):
             a = min(max(act[row, m], 0.0), 1.0)
             dx[o + m] = (floor - x[o + m]) * a * rate + (1.0 - x[o + m]) * (1.0 - a) / recovery
+    if on[_RESERVE]:
+        rate, recovery = table[_RESERVE, 0], table[_RESERVE, 1]
+        o = so[_RESERVE]
+        for m in range(4):
+            a = min(max(act[row, m], 0.0), 1.0)
+            dx[o + m] = -rate * min(a, x[o + m]) + (1.0 - x[o + m]) / recovery
     if on[_FATIGUE_3C]:
         f_rate, r_rate = table[_FATIGUE_3C, 0], table[_FATIGUE_3C, 1]
+        recruit, release = table[_FATIGUE_3C, 2], table[_FATIGUE_3C, 3]
         o = so[_FATIGUE_3C]
         for m in range(4):
-            fatigued = x[o + m]
-            active = max(min(act[row, m], 1.0 - fatigued), 0.0)
-            dx[o + m] = f_rate * active - r_rate * fatigued
+            active, fatigued = x[o + m], x[o + 4 + m]
+            resting = 1.0 - active - fatigued
+            target = min(max(act[row, m], 0.0), 1.0)
+            if active < target:
+                drive = recruit * (target - active) if resting > target - active else recruit * resting
+            else:
+                drive = release * (target - active)
+            dx[o + m] = drive - f_rate * active
+            dx[o + 4 + m] = f_rate * active - r_rate * fatigued
     if on[_REFLEX]:
         threshold, gain, lag = table[_REFLEX, 0], table[_REFLEX, 1], table[_REFLEX, 2]
         o = so[_REFLEX]
@@ -394,7 +432,8 @@ def simulate_truth(truth: str | Sequence[str], subject: Subject, trial: Trial, *
 
     states=True: the whole state (n, 4 + effect states): hip, knee (rad), their velocities
     (rad/s), then each form's states in the truth's order (fatigue: fitness per muscle;
-    fatigue_three_compartment: M_F per muscle; reflexes: extensor, flexor, or for
+    fatigue_reserve and fatigue_ding: r and A per muscle; fatigue_three_compartment: M_A per
+    muscle, then M_F; reflexes: extensor, flexor, or for
     reflex_force_feedback (A_r, A_r') of flexor then extensor; hysteresis_dahl: z hip, knee).
     `subject`'s own effects are ignored: the truth's effects are this module's forms.
     """

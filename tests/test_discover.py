@@ -17,14 +17,10 @@ import pytest
 import hidden_legs
 from conftest import run_cli
 
-OUR_FORMS = ("fatigue", "stretch_reflex", "passive_hysteresis", "joint_friction", "recruitment_nonlinearity")
-OTHER_FORMS = (
-    pytest.param("fatigue_three_compartment", marks=pytest.mark.xfail(strict=True, reason=(
-        "known limit: named right, but our Riener form (force lost from the first second of activation) "
-        "fits a leg that holds its force until a reserve is spent only by making every muscle 10-25 % "
-        "stronger and fatigue faster; short bursts on held-out trials then come out too strong and the "
-        "held-out gap shrinks by about 25 %, not by half"))),
-    "reflex_force_feedback", "friction_stribeck", "hysteresis_dahl", "recruitment_threshold_saturation")
+OUR_FORMS = ("fatigue", "fatigue_reserve", "stretch_reflex", "passive_hysteresis", "joint_friction",
+             "recruitment_nonlinearity")
+OTHER_FORMS = ("fatigue_three_compartment", "fatigue_ding", "reflex_force_feedback", "friction_stribeck",
+               "hysteresis_dahl", "recruitment_threshold_saturation")
 
 
 def _gap_deg(subject, paths) -> float:

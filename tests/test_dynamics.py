@@ -265,6 +265,7 @@ def _alternation(time):
 
 FRICTION = "[effects.joint_friction]\nhip_torque = {hip}\nknee_torque = {knee}\nsmoothing_velocity = 0.05\n"
 FATIGUE = "[effects.fatigue]\nfatigue_rate = {rate}\nrecovery_time = {recovery}\nfloor = 0.3\n"
+RESERVE = "[effects.fatigue_reserve]\nfatigue_rate = {rate}\nrecovery_time = {recovery}\n"
 REFLEX = "[effects.stretch_reflex]\nthreshold = 0.3\ngain = {gain}\ndelay = 0.06\n"
 HYSTERESIS = "[effects.passive_hysteresis]\nfraction = {fraction}\nsmoothing_velocity = 0.05\n"
 RECRUITMENT = "[effects.recruitment_nonlinearity]\nweight = {weight}\nmidpoint = 0.5\nslope = 10.0\n"
@@ -273,10 +274,12 @@ RECRUITMENT = "[effects.recruitment_nonlinearity]\nweight = {weight}\nmidpoint =
 @pytest.mark.parametrize("effect, active, null", [
     ("joint_friction", FRICTION.format(hip=0.8, knee=0.5), FRICTION.format(hip=0.0, knee=0.0)),
     ("fatigue", FATIGUE.format(rate=0.5, recovery=30.0), FATIGUE.format(rate=0.0, recovery=30.0)),
+    ("fatigue_reserve", RESERVE.format(rate=1.0, recovery=30.0), RESERVE.format(rate=0.0, recovery=30.0)),
     ("stretch_reflex", REFLEX.format(gain=3.0), REFLEX.format(gain=0.0)),
     ("passive_hysteresis", HYSTERESIS.format(fraction=0.5), HYSTERESIS.format(fraction=0.0)),
     ("recruitment_nonlinearity", RECRUITMENT.format(weight=1.0), RECRUITMENT.format(weight=0.0)),
-], ids=["joint_friction", "fatigue", "stretch_reflex", "passive_hysteresis", "recruitment_nonlinearity"])
+], ids=["joint_friction", "fatigue", "fatigue_reserve", "stretch_reflex", "passive_hysteresis",
+        "recruitment_nonlinearity"])
 def test_an_effect_changes_the_motion_and_its_null_values_give_the_base_model(tmp_path, repo, default_subject,
                                                                              effect, active, null):
     time = np.arange(0.0, 3.0 + 1e-9, 0.01)
@@ -343,6 +346,45 @@ def test_fatigue_declines_under_stimulation_and_recovers_at_rest(tmp_path, repo,
     np.testing.assert_allclose(fitness, expected, atol=1e-4)
     # and a fatigued knee extensor holds the knee less extended than a fresh one
     assert result.knee_angle[time <= off + 1e-9][-1] > base.knee_angle[time <= off + 1e-9][-1] + 1e-2
+
+
+def test_fatigue_reserve_holds_full_force_until_the_reserve_runs_out(tmp_path, repo, default_subject):
+    """reserve r: dr/dt = -rate min(A, r) + (1 - r) / recovery_time, torque at activation
+    min(A, r) (the effect's documented law). While the reserve covers the activation the leg
+    moves as the base model's; once it falls to the activation the force goes with it."""
+    rate, recovery = 0.5, 20.0
+    s = _subject_with(tmp_path, repo, RESERVE.format(rate=rate, recovery=recovery), "reserve")
+    time = np.arange(0.0, 14.0 + 1e-9, 0.002)
+    off = 8.0
+    levels = np.zeros((time.size, 4))
+    levels[:, 3] = model_md.staircase(time, [(0.0, 0.4), (off, 0.0)])
+    trial = model_md.make_trial(time, hip0=0.0, knee0=0.6, levels=levels)
+    result = simulate(s, trial)
+    base = simulate(default_subject, trial)
+    reserve = result["fatigue_reserve.reserve_knee_extensor"]
+    activation = result.activation[:, 3]
+    for muscle in ("hip_flexor", "hip_extensor", "knee_flexor"):
+        np.testing.assert_array_equal(result[f"fatigue_reserve.reserve_{muscle}"], 1.0)
+    np.testing.assert_array_equal(activation, base.activation[:, 3])
+    # the law, integrated from the simulated activation with the hard min
+    def law(t, r):
+        a = np.clip(np.interp(t, time, activation), 0.0, 1.0)
+        return -rate * np.minimum(a, r) + (1.0 - r) / recovery
+    expected = solve_ivp(law, (time[0], time[-1]), [1.0], t_eval=time, rtol=1e-10, atol=1e-12,
+                         max_step=0.002).y[0]
+    np.testing.assert_allclose(reserve, expected, atol=2e-3)  # the smoothed min's width is 0.01
+    # covered: from the start until the reserve first comes within 0.1 of the activation
+    covered = np.cumprod(reserve > activation + 0.1).astype(bool)
+    spent = (time > 1.0) & (time <= off) & (reserve < activation - 0.02)
+    assert covered[time < 1.0].all() and spent.sum() > 500, "the trial should spend the reserve before `off`"
+    # while covered, the base model's motion (a smoothed min costs < 1e-3 of the force there)
+    assert np.max(np.abs(result.knee_angle[covered] - base.knee_angle[covered])) < 1e-3
+    # spent: the knee extensor holds the knee less and less extended than a fresh one
+    lag = result.knee_angle[spent] - base.knee_angle[spent]
+    assert lag[0] > 0 and lag[-1] > 1e-2 + lag[0]
+    # and at rest the reserve recovers
+    resting = time > off + 1.0
+    assert np.all(np.diff(reserve[resting]) > 0)
 
 
 def test_recruitment_curve_sets_the_steady_activation(tmp_path, repo, default_subject):

@@ -120,8 +120,8 @@ def test_effects_stay_where_they_belong(designs, nominal):
     fit, _ = designs
     subject = hl.default_subject()
     drop, knee_drop = fit[0], fit[3]
-    for truth in ("fatigue", "fatigue_three_compartment", "recruitment_nonlinearity",
-                  "recruitment_threshold_saturation"):
+    for truth in ("fatigue", "fatigue_reserve", "fatigue_three_compartment", "fatigue_ding",
+                  "recruitment_nonlinearity", "recruitment_threshold_saturation"):
         np.testing.assert_array_equal(hl.simulate_truth(truth, subject, drop),
                                       hl.simulate_truth("none", subject, drop))
     for truth in ("stretch_reflex", "reflex_force_feedback"):
@@ -136,11 +136,14 @@ def test_fatigue_truths_tire_the_muscle_and_it_recovers(designs):
     assert 0.4 <= riener[:, 2].min() <= 0.6  # the hamstrings to about half their force
     assert riener[-1, 2] > riener[:, 2].min() + 0.01  # recovering after the stimulation ends
     np.testing.assert_array_equal(riener[:, :2], 1.0)  # hip muscles never stimulated here
-    fatigued = hl.simulate_truth("fatigue_three_compartment", subject, staircase, states=True)[:, 4:8]
+    states = hl.simulate_truth("fatigue_three_compartment", subject, staircase, states=True)
+    active, fatigued = states[:, 4:8], states[:, 8:12]
     background = staircase.levels[:, 2].max()
     assert fatigued[:, 2].max() > 1.0 - background + 0.1  # the rested pool ran out: force falls short
     assert fatigued[-1, 2] < fatigued[:, 2].max() - 0.01  # and recovers
-    np.testing.assert_array_equal(fatigued[:, :2], 0.0)
+    assert active[:, 2].max() > 0.5 * background  # the hamstrings worked
+    assert np.all(active + fatigued <= 1.0 + 1e-9) and np.all(active >= -1e-9)  # fractions of one pool
+    np.testing.assert_array_equal(np.hstack([active[:, :2], fatigued[:, :2]]), 0.0)
 
 
 def test_two_effects_at_once_show_both(designs):

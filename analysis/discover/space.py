@@ -24,14 +24,16 @@ from fesloop.leg.parameters import EffectConfig, Subject, parameter_vector
 
 __all__ = ["FreeParameter", "ModelSpace", "FREE_EFFECT_PARAMETERS", "CANDIDATES"]
 
-CANDIDATES = ("fatigue", "stretch_reflex", "passive_hysteresis", "joint_friction", "recruitment_nonlinearity")
+CANDIDATES = ("fatigue", "fatigue_reserve", "stretch_reflex", "passive_hysteresis", "joint_friction",
+              "recruitment_nonlinearity")
 
 # Which of an effect's parameters a fit frees. The rest keep the effect's default: the data of
 # such trials barely determine them (the reflex loop's time constant and the smoothing
-# velocities sit below the noise). Fatigue's floor is free: a leg whose force holds at first and
-# then falls (a three-compartment fatigue) is only approached with a low floor and a fast rate.
+# velocities sit below the noise). Two forms of fatigue compete: Riener's fitness, which costs
+# force from the first active second, and a reserve, which holds full force until it runs out.
 FREE_EFFECT_PARAMETERS: dict[str, tuple[str, ...]] = {
     "fatigue": ("fatigue_rate", "recovery_time", "floor"),
+    "fatigue_reserve": ("fatigue_rate", "recovery_time"),
     "stretch_reflex": ("gain", "threshold"),
     "passive_hysteresis": ("fraction",),
     "joint_friction": ("hip_torque", "knee_torque"),

@@ -20,7 +20,8 @@ from pathlib import Path
 from fesloop.errors import UserError
 
 # the candidates of fesloop.analysis.discover.space.CANDIDATES, spelt out so `--help` stays light
-_CANDIDATES = ("fatigue", "stretch_reflex", "passive_hysteresis", "joint_friction", "recruitment_nonlinearity")
+_CANDIDATES = ("fatigue", "fatigue_reserve", "stretch_reflex", "passive_hysteresis", "joint_friction",
+               "recruitment_nonlinearity")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from fesloop.leg.effects import (fatigue, joint_friction, passive_hysteresis, recruitment_nonlinearity,
-                                  stretch_reflex)
+from fesloop.leg.effects import (fatigue, fatigue_reserve, joint_friction, passive_hysteresis,
+                                  recruitment_nonlinearity, stretch_reflex)
 from fesloop.leg.effects.spec import EffectParameter, EffectSpec
 
 __all__ = ["EFFECTS", "EffectParameter", "EffectSpec", "EffectArrays", "effect_arrays", "spec"]
 
 EFFECTS: dict[str, EffectSpec] = {module.SPEC.name: module.SPEC for module in (
-    joint_friction, fatigue, stretch_reflex, passive_hysteresis, recruitment_nonlinearity)}
+    joint_friction, fatigue, fatigue_reserve, stretch_reflex, passive_hysteresis, recruitment_nonlinearity)}
 
 
 def spec(name: str) -> EffectSpec:

@@ -29,7 +29,7 @@ SPEC = EffectSpec(
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def gain(epar, po, x, so, m):
+def gain(epar, po, x, so, m, a):
     return x[so + m]
 
 

@@ -11,8 +11,8 @@ array copies or slice assignments); scalars and writes into the arrays they get 
 
 import numba
 
-from fesloop.leg.effects import (fatigue, joint_friction, passive_hysteresis, recruitment_nonlinearity,
-                                  stretch_reflex)
+from fesloop.leg.effects import (fatigue, fatigue_reserve, joint_friction, passive_hysteresis,
+                                  recruitment_nonlinearity, stretch_reflex)
 
 # inline="always": a called (not inlined) hook would reference-count its array arguments, which
 # cost the integrator 5x
@@ -32,12 +32,14 @@ def level(codes, par_offsets, epar, m, u):
 
 
 @_jit
-def gain(codes, par_offsets, state_offsets, epar, x, m):
-    """The product of the effects' factors on muscle m's active torque."""
+def gain(codes, par_offsets, state_offsets, epar, x, m, a):
+    """The product of the effects' factors on muscle m's active torque at activation a."""
     factor = 1.0
     for i in range(codes.size):
         if codes[i] == fatigue.CODE:
-            factor *= fatigue.gain(epar, par_offsets[i], x, state_offsets[i], m)
+            factor *= fatigue.gain(epar, par_offsets[i], x, state_offsets[i], m, a)
+        elif codes[i] == fatigue_reserve.CODE:
+            factor *= fatigue_reserve.gain(epar, par_offsets[i], x, state_offsets[i], m, a)
     return factor
 
 
@@ -65,5 +67,7 @@ def rate(codes, par_offsets, state_offsets, epar, x, activation, dx):
     for i in range(codes.size):
         if codes[i] == fatigue.CODE:
             fatigue.rate(epar, par_offsets[i], x, state_offsets[i], activation, dx)
+        elif codes[i] == fatigue_reserve.CODE:
+            fatigue_reserve.rate(epar, par_offsets[i], x, state_offsets[i], activation, dx)
         elif codes[i] == stretch_reflex.CODE:
             stretch_reflex.rate(epar, par_offsets[i], x, state_offsets[i], activation, dx)

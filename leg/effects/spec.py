@@ -6,7 +6,8 @@ module, called by `fesloop.leg.effects.hooks`:
 
 - ``level(epar, po, m, u) -> u``: the stimulation level of muscle m before the activation
   dynamics (a recruitment curve);
-- ``gain(epar, po, x, so, m) -> factor``: a factor on the active torque of muscle m (fatigue);
+- ``gain(epar, po, x, so, m, a) -> factor``: a factor on the active torque of muscle m at
+  activation a (fatigue);
 - ``torque(epar, po, x, so[, p]) -> (hip, knee)``: torques it adds, N m, in the FLEXION
   direction at both joints (p, the base parameter vector, for effects that scale a base term);
 - ``rate(epar, po, x, so, activation, dx)``: writes the time derivatives of the effect's own
