@@ -261,7 +261,7 @@ class StimulatorCore:
                 self._output = ZERO
                 return ZERO
             if self._state not in ("armed", "stimulating"):   # idle, stopped, fault: nothing leaves
-                self._output = BLOCKED if np.any(levels > 0.0) else ZERO
+                self._output = BLOCKED if any(level > 0.0 for level in levels) else ZERO
                 self.counters["limited"] += self._output.limited
                 return self._output
             self.counters["accepted"] += 1
@@ -292,7 +292,7 @@ class StimulatorCore:
             return self._fail(error)
 
     # --- internals ------------------------------------------------------------------------
-    def _limit(self, levels: np.ndarray) -> Stimulation:
+    def _limit(self, levels: tuple[float, ...]) -> Stimulation:
         previous = self._output.channels
         limited = False
         out = []
@@ -330,8 +330,14 @@ def _finite_number(value) -> bool:
             and math.isfinite(float(value)))
 
 
-def _valid_levels(levels) -> np.ndarray | None:
-    """The 4 levels as floats if every one is a finite real number in [0, 1], else None."""
+def _valid_levels(levels) -> tuple[float, ...] | None:
+    """The 4 levels as Python floats if every one is a finite real number in [0, 1], else None."""
+    # The stimulator node's case, first: a list of 4 floats as decoded (the chained comparison
+    # also refuses NaN; infinities are out of range). The general checks below accept exactly
+    # these too; skipping them saves ~8 us an activation, and plain floats make _limit cheaper
+    # than numpy scalars did.
+    if type(levels) is list and len(levels) == 4 and all(type(v) is float and 0.0 <= v <= 1.0 for v in levels):
+        return tuple(levels)
     if isinstance(levels, np.ndarray):
         if levels.shape != (4,) or levels.dtype.kind not in "iuf":
             return None
@@ -342,8 +348,8 @@ def _valid_levels(levels) -> np.ndarray | None:
         return None
     if len(items) != 4 or not all(_finite_number(v) for v in items):
         return None
-    values = np.array([float(v) for v in items])
-    if np.any(values < 0.0) or np.any(values > 1.0):
+    values = tuple(float(v) for v in items)
+    if any(not 0.0 <= v <= 1.0 for v in values):
         return None
     return values
 
