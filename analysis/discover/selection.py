@@ -83,6 +83,9 @@ class Round:
     winner: str | None = None
     confounded: tuple[str, ...] = ()
     note: str = ""
+    pair: Fit | None = None
+    """The winner and the runner-up fitted together, when both held: the next round's joint fit
+    of the runner-up is this same fit, so it starts there."""
 
 
 @dataclass
@@ -174,7 +177,11 @@ def _switched_on(fit: Fit, name: str) -> bool:
 
 def run_round(engine: Engine, subject: Subject, current: Fit, effects: tuple[str, ...], pool: tuple[str, ...],
               trials: list[PreparedTrial], *, refit_base: bool, index: int, alpha: float = ALPHA,
+              warm_starts: dict[str, dict[str, float]] | None = None,
               progress: Callable[[str], None] = lambda message: None) -> Round:
+    """One round; `warm_starts`: candidate -> parameter values its joint fit starts from (over
+    its screen's), where an earlier fit of the same model is known."""
+    warm_starts = warm_starts or {}
     remaining = [name for name in pool if name not in effects]
     round_ = Round(index=index, effects_before=effects, current=current, candidates=[])
     if not remaining:
@@ -192,8 +199,8 @@ def run_round(engine: Engine, subject: Subject, current: Fit, effects: tuple[str
                                  if candidate.screen_p_value >= level else "screened out by better candidates"]
     for k, candidate in enumerate(promising[:MAX_JOINT_FITS]):
         progress(f"round {index}: joint fit of {candidate.name} ({k + 1}/{min(len(promising), MAX_JOINT_FITS)})")
-        candidate.fit = _joint_fit(engine, subject, effects + (candidate.name,), refit_base, candidate.fit.as_dict(),
-                                   trials)
+        start = {**candidate.fit.as_dict(), **warm_starts.get(candidate.name, {})}
+        candidate.fit = _joint_fit(engine, subject, effects + (candidate.name,), refit_base, start, trials)
         candidate.joint = True
         _test(engine, candidate, current, trials, level)
     passing = sorted((c for c in round_.candidates if c.passes), key=lambda c: c.fit.heldout_sse)
@@ -209,6 +216,7 @@ def run_round(engine: Engine, subject: Subject, current: Fit, effects: tuple[str
         winner_survives, runner_survives = _switched_on(pair, winner.name), _switched_on(pair, runner_up.name)
         if winner_survives and runner_survives:
             round_.note = f"{winner.name} and {runner_up.name} both hold when fitted together: separate effects"
+            round_.pair = pair
         elif runner_survives and not winner_survives:
             winner = runner_up
             round_.note = f"fitted together, only {runner_up.name} holds"
@@ -234,15 +242,18 @@ def select(engine: Engine, subject: Subject, trials: list[PreparedTrial], *, poo
     baseline = current
     effects: tuple[str, ...] = ()
     rounds = []
+    warm_starts: dict[str, dict[str, float]] = {}
     while len(effects) < max_effects:
         round_ = run_round(engine, subject, current, effects, pool, trials, refit_base=refit_base,
-                           index=len(rounds) + 1, alpha=alpha, progress=progress)
+                           index=len(rounds) + 1, alpha=alpha, warm_starts=warm_starts, progress=progress)
         rounds.append(round_)
         if round_.winner is None:
             break
         winner = next(c for c in round_.candidates if c.name == round_.winner)
         effects = effects + (winner.name,)
         current = winner.fit
+        warm_starts = {name: round_.pair.as_dict() for name in round_.pair.space.effects
+                       if name not in effects} if round_.pair is not None else {}
         # the next round's candidates keep this effect in their folds: so must the model they beat
         current.heldout = heldout_residuals(engine, current, trials, current.values)
         progress(f"round {round_.index}: added {winner.name} (held-out error {winner.score:.2f} deg)")
