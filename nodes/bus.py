@@ -14,7 +14,10 @@ ways, chosen when the node is built:
   thread took 30-35 us of CPU a tick in each node, and the hop is on the loop's critical path.
   A `Waker` wakes the wait every ``wake_period_s`` and whenever the inbox (the other topics,
   queries) gets something, so timers, other inputs and stop requests are seen; a timeout thus
-  ends up to about one wake period late.
+  ends up to about one wake period late. Measured (lockstep with the recorder, 6000 ticks, three
+  interleaved runs a side, load 4-5; together with the stimulator core's float fast path): CPU
+  per tick of the four nodes 1871 -> 1793 us (median), 1801 -> 1642 us (minimum), ticks/s 600
+  -> 639 (median); `benchmarks/bench_bus.py` compares the two ways on a ping-pong.
 - ``batched``: samples wait in a Zenoh (Rust) FIFO channel, with no Python and no GIL per
   sample until the loop takes them all at once (`drain`); the receive time is the Zenoh
   timestamp put on each sample as it arrives (timestamping is switched on for such a node).
