@@ -134,13 +134,13 @@ def write_config(directory: Path, name: str, mode: str, rate_hz: float, seconds:
     return config
 
 
-def plant_loop(launch_result) -> tuple[int, float, float]:
-    """Ticks, loop seconds and loop start (unix s) from the plant's last line
-    ("plant: N ticks in S s from unix T, ...")."""
-    match = re.search(r"plant: (\d+) ticks in ([0-9.]+) s from unix ([0-9.]+)", launch_result.stdout.get("plant", ""))
+def plant_loop(launch_result) -> tuple[int, float, float | None]:
+    """Ticks, loop seconds and loop start (unix s; None from a plant that does not print it)
+    from the plant's last line ("plant: N ticks in S s from unix T, ...")."""
+    match = re.search(r"plant: (\d+) ticks in ([0-9.]+) s( from unix ([0-9.]+))?", launch_result.stdout.get("plant", ""))
     if match is None:
         raise RuntimeError(f"no tick count in the plant's output: {launch_result.stdout.get('plant')!r}")
-    return int(match.group(1)), float(match.group(2)), float(match.group(3))
+    return int(match.group(1)), float(match.group(2)), None if match.group(4) is None else float(match.group(4))
 
 
 def lockstep_without_recorder(directory: Path, ticks: int) -> tuple[int, float, dict]:
@@ -150,7 +150,7 @@ def lockstep_without_recorder(directory: Path, ticks: int) -> tuple[int, float, 
     config = write_config(directory, "lockstep-norec", "lockstep", 100, ticks / 100, recorder=False)
     with NodeCpu(os.getpid()) as cpu:  # the launcher runs in this process: the nodes are our children
         ticks, loop_s, start = plant_loop(launch(config, progress=lambda *_: None))
-    return ticks, loop_s, cpu.per_tick_us(start, start + loop_s, ticks - 1)
+    return ticks, loop_s, {} if start is None else cpu.per_tick_us(start, start + loop_s, ticks - 1)
 
 
 def session(directory: Path, name: str, mode: str, rate_hz: float, seconds: float) -> tuple[dict, NodeCpu]:
@@ -169,6 +169,8 @@ def session(directory: Path, name: str, mode: str, rate_hz: float, seconds: floa
 
 
 def cpu_line(per_tick: dict, floor_us: float) -> str:
+    if not per_tick:
+        return "CPU per tick: not measured (the plant did not say when its loop started)"
     total = sum(per_tick.values())
     nodes = ", ".join(f"{name} {us:.0f}" for name, us in per_tick.items())
     return f"CPU per tick: {nodes} = {total:.0f} us ({total / floor_us:.2f}x the floor's {floor_us:.0f} us for 3 hops)"
