@@ -311,16 +311,21 @@ def test_joint_friction_dissipates_energy(tmp_path, repo, default_subject):
     assert energy[-1] - _hanging_energy(s) < 0.8 * swing
 
 
+def _knee_extensor_held(level, off_s, duration_s):
+    """(time, trial): the knee extensor alone held at `level` from 0 to off_s, then rest, every 2 ms."""
+    time = np.arange(0.0, duration_s + 1e-9, 0.002)
+    levels = np.zeros((time.size, 4))
+    levels[:, 3] = model_md.staircase(time, [(0.0, level), (off_s, 0.0)])
+    return time, model_md.make_trial(time, hip0=0.0, knee0=0.6, levels=levels)
+
+
 def test_fatigue_declines_under_stimulation_and_recovers_at_rest(tmp_path, repo, default_subject):
     """fitness p: dp/dt = (floor - p) A rate + (1 - p)(1 - A) / recovery_time (the effect's
     documented law); checked against that law integrated from the simulated activation."""
     rate, recovery, floor = 0.8, 2.0, 0.3
     s = _subject_with(tmp_path, repo, FATIGUE.format(rate=rate, recovery=recovery), "fatigue")
-    time = np.arange(0.0, 8.0 + 1e-9, 0.002)
-    on, off = 0.0, 3.0
-    levels = np.zeros((time.size, 4))
-    levels[:, 3] = model_md.staircase(time, [(on, 0.8), (off, 0.0)])
-    trial = model_md.make_trial(time, hip0=0.0, knee0=0.6, levels=levels)
+    off = 3.0
+    time, trial = _knee_extensor_held(0.8, off, 8.0)
     result = simulate(s, trial)
     base = simulate(default_subject, trial)
     fitness = result["fatigue.fitness_knee_extensor"]
@@ -354,11 +359,8 @@ def test_fatigue_reserve_holds_full_force_until_the_reserve_runs_out(tmp_path, r
     moves as the base model's; once it falls to the activation the force goes with it."""
     rate, recovery = 0.5, 20.0
     s = _subject_with(tmp_path, repo, RESERVE.format(rate=rate, recovery=recovery), "reserve")
-    time = np.arange(0.0, 14.0 + 1e-9, 0.002)
     off = 8.0
-    levels = np.zeros((time.size, 4))
-    levels[:, 3] = model_md.staircase(time, [(0.0, 0.4), (off, 0.0)])
-    trial = model_md.make_trial(time, hip0=0.0, knee0=0.6, levels=levels)
+    time, trial = _knee_extensor_held(0.4, off, 14.0)
     result = simulate(s, trial)
     base = simulate(default_subject, trial)
     reserve = result["fatigue_reserve.reserve_knee_extensor"]

@@ -9,7 +9,7 @@ so p stays at its rested value 1.
 import numba
 
 from fesloop.leg.effects.spec import EffectParameter, EffectSpec
-from fesloop.leg.layout import N_MUSCLES
+from fesloop.leg.layout import MUSCLES, N_MUSCLES
 
 CODE = 2
 SPEC = EffectSpec(
@@ -22,8 +22,7 @@ SPEC = EffectSpec(
         EffectParameter("recovery_time", 30.0, 30.0, 1.0, 600.0, "s", "recovery time constant at rest"),
         EffectParameter("floor", 0.3, 0.3, 0.0, 0.95, "-", "fitness reached after long stimulation"),
     ),
-    state_names=tuple(f"fitness_{name}" for name in
-                      ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor")),
+    state_names=tuple(f"fitness_{name}" for name in MUSCLES),
     rested_state=(1.0, 1.0, 1.0, 1.0),
 )
 

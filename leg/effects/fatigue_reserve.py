@@ -16,7 +16,7 @@ import math
 import numba
 
 from fesloop.leg.effects.spec import EffectParameter, EffectSpec
-from fesloop.leg.layout import N_MUSCLES
+from fesloop.leg.layout import MUSCLES, N_MUSCLES
 
 CODE = 6
 SPEC = EffectSpec(
@@ -28,8 +28,7 @@ SPEC = EffectSpec(
                         "rate at which active motor units fatigue (1 / fatigue time constant)"),
         EffectParameter("recovery_time", 30.0, 30.0, 1.0, 600.0, "s", "recovery time constant of fatigued units"),
     ),
-    state_names=tuple(f"reserve_{name}" for name in
-                      ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor")),
+    state_names=tuple(f"reserve_{name}" for name in MUSCLES),
     rested_state=(1.0, 1.0, 1.0, 1.0),
 )
 
