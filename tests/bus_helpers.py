@@ -90,6 +90,24 @@ def start_node(name: str, config, connect: list[str], listen: str | None = None)
     return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+@contextmanager
+def stimulator_and_controller(config, peer):
+    """The stimulator and a controller host that reaches it directly (as in a session) and the
+    peer, both alive; stopped on the way out (a node the test already stopped is left as it is)."""
+    stimulator_endpoint = f"tcp/127.0.0.1:{free_port()}"
+    stimulator = start_node("stimulator", config, [peer.endpoint], listen=stimulator_endpoint)
+    controller = None
+    try:
+        peer.wait_alive("stimulator")
+        controller = start_node("controller", config, [peer.endpoint, stimulator_endpoint])
+        peer.wait_alive("controller")
+        yield stimulator, controller
+    finally:
+        if controller is not None:
+            stop_node(controller)
+        stop_node(stimulator)
+
+
 def stop_node(process: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 20.0) -> tuple[str, str]:
     if process.poll() is None:
         os.kill(process.pid, sig)

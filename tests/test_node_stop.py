@@ -23,8 +23,7 @@ import pytest
 
 from fesloop.msgs.codec import decode
 from fesloop.msgs.types import Stimulation
-from fesloop.nodes.launcher import free_port
-from bus_helpers import open_peer, start_node, stop_node
+from bus_helpers import open_peer, start_node, stimulator_and_controller, stop_node
 from session_configs import write_config
 
 MUSCLES = ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor")
@@ -72,19 +71,8 @@ def test_the_stimulator_stops_on_sigterm_even_in_the_middle_of_a_wait(tmp_path, 
 
 def test_the_controller_stops_on_sigterm_even_in_the_middle_of_a_wait(tmp_path):
     config = write_config(tmp_path, "stop", mode="lockstep", recorder=False)
-    stimulator_endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with open_peer() as peer:
-        stimulator = start_node("stimulator", config, [peer.endpoint], listen=stimulator_endpoint)
-        controller = None
-        try:
-            peer.wait_alive("stimulator")
-            controller = start_node("controller", config, [peer.endpoint, stimulator_endpoint])
-            peer.wait_alive("controller")
-            code = stop_while_waiting(controller)
-        finally:
-            if controller is not None:
-                stop_node(controller)
-            stop_node(stimulator)
+    with open_peer() as peer, stimulator_and_controller(config, peer) as (stimulator, controller):
+        code = stop_while_waiting(controller)
     assert code == 0, "the controller did not exit on SIGTERM"
 
 

@@ -14,8 +14,7 @@ import pytest
 
 from fesloop.msgs.codec import decode
 from fesloop.msgs.types import StimulatorStatus, Stimulation
-from fesloop.nodes.launcher import free_port
-from bus_helpers import activation_payload, open_peer, start_node, stop_node
+from bus_helpers import activation_payload, open_peer, start_node, stimulator_and_controller, stop_node
 from session_configs import write_config
 
 MUSCLES = ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor")
@@ -133,54 +132,43 @@ def test_malformed_activation_gives_zero_and_estop_latches_until_reset(tmp_path,
 
 def test_killed_controller_means_zero_output_within_the_watchdog(stimulator_config):
     watchdog_s, tick_s = 0.100, 0.010
-    stimulator_endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with open_peer() as peer:
-        stimulator = start_node("stimulator", stimulator_config, [peer.endpoint], listen=stimulator_endpoint)
-        controller = None
-        try:
-            peer.wait_alive("stimulator")
-            controller = start_node("controller", stimulator_config, [peer.endpoint, stimulator_endpoint])
-            peer.wait_alive("controller")
+    with open_peer() as peer, stimulator_and_controller(stimulator_config, peer) as (stimulator, controller):
 
-            def joint_state(tick):
-                return json.dumps({"seq": tick, "stamp_ns": time.time_ns(), "tick": tick,
-                                   "hip": {"angle": 0.0, "velocity": 0.0},
-                                   "knee": {"angle": 1.2, "velocity": 0.0}}).encode()  # far above the reference
+        def joint_state(tick):
+            return json.dumps({"seq": tick, "stamp_ns": time.time_ns(), "tick": tick,
+                               "hip": {"angle": 0.0, "velocity": 0.0},
+                               "knee": {"angle": 1.2, "velocity": 0.0}}).encode()  # far above the reference
 
-            tick = 0
-            deadline = time.monotonic() + 30
-            while time.monotonic() < deadline:  # until the loop stimulates
-                peer.put("joint_state", joint_state(tick))
-                tick += 1
-                got = stims(peer.collect("stim", tick_s))
-                if any(s.knee_extensor.level > 0.05 for s in got):
+        tick = 0
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # until the loop stimulates
+            peer.put("joint_state", joint_state(tick))
+            tick += 1
+            got = stims(peer.collect("stim", tick_s))
+            if any(s.knee_extensor.level > 0.05 for s in got):
+                break
+        else:
+            pytest.fail("the controller never drove the knee extensor")
+        peer.drain()
+        stop_node(controller, signal.SIGKILL)
+        killed = time.monotonic()
+        zero_at = None
+        faults = set()
+        while time.monotonic() - killed < 1.0:
+            peer.put("joint_state", joint_state(tick))
+            tick += 1
+            end = time.monotonic() + tick_s
+            while (remaining := end - time.monotonic()) > 0:
+                try:
+                    topic, payload, when = peer.inbox.get(timeout=remaining)
+                except Exception:
                     break
-            else:
-                pytest.fail("the controller never drove the knee extensor")
-            peer.drain()
-            stop_node(controller, signal.SIGKILL)
-            killed = time.monotonic()
-            zero_at = None
-            faults = set()
-            while time.monotonic() - killed < 1.0:
-                peer.put("joint_state", joint_state(tick))
-                tick += 1
-                end = time.monotonic() + tick_s
-                while (remaining := end - time.monotonic()) > 0:
-                    try:
-                        topic, payload, when = peer.inbox.get(timeout=remaining)
-                    except Exception:
-                        break
-                    if topic == "stim" and zero_at is None:
-                        stim = decode(Stimulation, payload)
-                        if all(getattr(stim, m).level == 0.0 for m in MUSCLES):
-                            zero_at = when
-                    elif topic == "stimulator/status":
-                        faults.update(decode(StimulatorStatus, payload).faults)
-        finally:
-            if controller is not None:
-                stop_node(controller)
-            stop_node(stimulator)
+                if topic == "stim" and zero_at is None:
+                    stim = decode(Stimulation, payload)
+                    if all(getattr(stim, m).level == 0.0 for m in MUSCLES):
+                        zero_at = when
+                elif topic == "stimulator/status":
+                    faults.update(decode(StimulatorStatus, payload).faults)
     assert zero_at is not None, "the output never went to zero"
     # from the kill, not from the last activation: an upper bound, plus delivery on loopback
     assert zero_at - killed <= watchdog_s + tick_s + 0.030
