@@ -1,12 +1,13 @@
 """How fast `fesloop discover` is, and what it names, on trials with a hidden effect.
 
     python benchmarks/bench_discover.py [--truths a,b,...] [--seeds 0,1,2] [--mismatch 0.03]
-                                        [--workers N] [--json PATH]
+                                        [--workers N] [--candidates a,b,...] [--json PATH]
 
 Data: tests/hidden_legs.py's fit set (8 trials, 230 s at 100 Hz: three whole-leg drops, a
 knee drop, intermittent hamstrings, quadriceps/hamstrings alternation, a quadriceps staircase,
 hip bursts; 0.5 deg of goniometer noise), from a truth leg with the effect hidden. discover
-runs with all six candidates and the base refit, as `fesloop discover` does.
+runs with all six candidates (or those of --candidates) and the base refit, as `fesloop
+discover` does.
 
 Prints, per truth and seed: the effects named, the held-out gap (5 trials never given to
 discover) of the given and of the resulting model, and the wall time. The baseline measured in
@@ -57,16 +58,22 @@ def main() -> int:
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--mismatch", type=float, default=0.0)
     parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--candidates", help="comma-separated candidate effects (default: all of CANDIDATES)")
     parser.add_argument("--json")
     args = parser.parse_args()
 
-    from fesloop.analysis.discover import discover, load_trials
+    from fesloop.analysis.discover import CANDIDATES, discover, load_trials
     from fesloop.leg import load_subject
+
+    candidates = tuple(args.candidates.split(",")) if args.candidates else CANDIDATES
+    unknown = set(candidates) - set(CANDIDATES)
+    if unknown:
+        parser.error(f"--candidates: unknown {', '.join(sorted(unknown))}; known: {', '.join(CANDIDATES)}")
 
     model = load_subject("default")
     truths = [t for t in args.truths.split(",") if t]
     seeds = [int(s) for s in args.seeds.split(",")]
-    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")
+    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; candidates: {', '.join(candidates)}")
     rows, confusion = [], {}
     baseline_s = None
     for truth in truths:
@@ -80,7 +87,7 @@ def main() -> int:
                 print(f"baseline: one simulation of the fit set ({len(trials)} trials, "
                       f"{sum(t.duration for t in trials):.0f} s of data) on one core: {baseline_s * 1e3:.1f} ms")
             began = time.perf_counter()
-            discovery = discover(model, trials, workers=args.workers)
+            discovery = discover(model, trials, candidates=candidates, workers=args.workers)
             seconds = time.perf_counter() - began
             before = hidden_legs.model_gap_deg(model, held)
             after = hidden_legs.model_gap_deg(discovery.result, held)

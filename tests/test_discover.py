@@ -132,6 +132,30 @@ def test_leave_one_trial_out_by_one_step_agrees_with_true_refits(tmp_path):
             assert shortcut_deg == pytest.approx(exact_deg, rel=0.1, abs=0.05), trial.name
 
 
+@pytest.mark.parametrize("effect, coarse", [("fatigue", True), ("passive_hysteresis", False)])
+def test_a_fit_differences_at_the_coarse_step_only_where_it_agrees(tmp_path, effect, coarse):
+    """A fit's Jacobian against forward differences at the fit's own step: a smooth model
+    (fatigue) is differenced at the coarse step, within 1 %; a stiff one (hysteresis at its
+    truth's fraction, where RK4 at 10 ms is off by 1000x) falls back to the fit's step."""
+    from fesloop.analysis.discover.engine import Engine, prepare
+    from fesloop.analysis.discover.fit import fit_space, jacobian, residuals_at
+    from fesloop.analysis.discover.space import ModelSpace
+    from fesloop.leg import load_subject, read_trial
+
+    fit_paths, _ = hidden_legs.make_trials(effect, 4, tmp_path)
+    trials = [prepare(read_trial(p)) for p in fit_paths]
+    space = ModelSpace(load_subject("default"), (effect,), refit_base=True)
+    with Engine() as engine:
+        fit = fit_space(engine, space, trials, max_iterations=8)
+        base = np.concatenate([r.ravel() for r in residuals_at(engine, space, fit.values, trials)])
+        fine = jacobian(engine, space, fit.values, trials, base)
+    error = np.linalg.norm(fit.jacobian - fine, axis=0) / np.linalg.norm(fine, axis=0)
+    if coarse:
+        assert 0.0 < error.max() < 0.01, dict(zip(space.names, error))
+    else:
+        assert error.max() == 0.0, dict(zip(space.names, error))
+
+
 def test_the_report_and_figures_show_the_evidence(tmp_path, repo):
     fit, heldout = hidden_legs.make_trials("joint_friction", 5, tmp_path / "trials")
     out, report, figures = tmp_path / "M2.toml", tmp_path / "R.json", tmp_path / "figures"

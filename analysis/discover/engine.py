@@ -7,6 +7,7 @@ time grid, which a set of measured trials does not have.
 
 from __future__ import annotations
 
+import math
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -17,12 +18,25 @@ from fesloop.leg import layout
 from fesloop.leg.integrator import integrate
 from fesloop.leg.trial import Trial
 
-__all__ = ["PreparedTrial", "prepare", "Engine", "FIT_MAX_STEP"]
+__all__ = ["PreparedTrial", "prepare", "Engine", "FIT_MAX_STEP", "JACOBIAN_MAX_STEP", "JACOBIAN_TOLERANCE"]
 
 FIT_MAX_STEP = 5e-3
 """RK4 step used while fitting, s: 2 steps per 10 ms sample, within 6e-5 rad of the accurate
 default (bench_leg), 150x below 0.5 deg of goniometer noise, and half the cost of 2.5 ms."""
 
+JACOBIAN_MAX_STEP = 1e-2
+"""RK4 step of a fit's finite differences, s: one step per 10 ms sample, half the cost. The
+Jacobian only points the fit's steps (and its intervals); every residual a fit accepts or a test
+compares is simulated at FIT_MAX_STEP. Used only while it agrees with FIT_MAX_STEP within
+JACOBIAN_TOLERANCE at the point differenced."""
+
+JACOBIAN_TOLERANCE = math.radians(0.005)
+"""RMS angle difference, rad, between the two steps' residuals up to which the coarse Jacobian is
+used: 1 % of the goniometer noise. Measured on the hidden-leg trials (10 ms against 5 ms):
+fatigue 0.0007 deg, stretch reflex 0.0002, joint friction at 2.5 and 1.2 N m 0.004 (the
+columns within 12 %); passive hysteresis at fraction 0.2 gives 0.008 and at 0.5 0.055 deg,
+where RK4 at 10 ms is past its stability on the stiff smoothed sign near zero velocity and the
+columns are wrong by 1000x."""
 
 @dataclass(frozen=True)
 class PreparedTrial:
@@ -77,22 +91,24 @@ class Engine:
             self._pool.shutdown(wait=True)
             self._pool = None
 
-    def _one(self, space, values, trial: PreparedTrial, full: bool) -> np.ndarray:
+    def _one(self, space, values, trial: PreparedTrial, full: bool, max_step: float) -> np.ndarray:
         p, epar = space.vectors(values)
         x0 = np.concatenate([trial.start, np.zeros(2 * layout.N_MUSCLES), space.rested_state])
         states = integrate(p, space.codes, space.par_offsets, space.state_offsets, epar, x0, float(trial.time[0]),
-                           trial.time, trial.time, trial.levels, trial.torques, self.max_step)
+                           trial.time, trial.time, trial.levels, trial.torques, max_step)
         return states if full else states[:, layout.X_HIP_ANGLE:layout.X_KNEE_ANGLE + 1]
 
-    def run(self, jobs, *, full: bool = False) -> list[np.ndarray]:
+    def run(self, jobs, *, full: bool = False, max_step: float | None = None) -> list[np.ndarray]:
         """Simulate each (space, values, trial) in `jobs`; the angles (n, 2) rad of each, or
-        with full=True every state (n, nx), in the order of `jobs`."""
+        with full=True every state (n, nx), in the order of `jobs`. max_step: s, default the
+        engine's."""
         jobs = list(jobs)
+        max_step = self.max_step if max_step is None else float(max_step)
         self.simulations += len(jobs)
         self.simulated_seconds += sum(float(t.time[-1] - t.time[0]) for _, _, t in jobs)
         if self._pool is None or len(jobs) == 1:
-            return [self._one(space, values, trial, full) for space, values, trial in jobs]
+            return [self._one(space, values, trial, full, max_step) for space, values, trial in jobs]
         # longest first, so that no thread is left with a long trial at the end
         order = sorted(range(len(jobs)), key=lambda i: -jobs[i][2].samples)
-        futures = {i: self._pool.submit(self._one, *jobs[i], full) for i in order}
+        futures = {i: self._pool.submit(self._one, *jobs[i], full, max_step) for i in order}
         return [futures[i].result() for i in range(len(jobs))]

@@ -3,7 +3,8 @@
 The residual is simulated minus measured hip and knee angle (rad) at every sample of every
 trial, pooled: the quantity the gap is measured in. `fit_space` minimises it with
 `scipy.optimize.least_squares` (trust-region reflective, within the parameters' bounds), with a
-forward-difference Jacobian whose columns are simulated together on every core.
+forward-difference Jacobian whose columns are simulated together on every core, at the coarser
+JACOBIAN_MAX_STEP wherever that agrees with the fit's own step.
 
 Held-out error (`heldout_residuals`): leave one trial out. Refitting the model once per trial
 would cost a whole fit per trial and candidate; instead each fold takes one regularised
@@ -21,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fesloop.analysis.discover.engine import Engine, PreparedTrial
+from fesloop.analysis.discover.engine import JACOBIAN_MAX_STEP, JACOBIAN_TOLERANCE, Engine, PreparedTrial
 from fesloop.analysis.discover.space import ModelSpace
 from fesloop.analysis.discover.statistics import effective_samples
 from fesloop.analysis.identify.estimate import covariance_from_jacobian
@@ -44,9 +45,11 @@ def _residuals(simulated: list[np.ndarray], trials: list[PreparedTrial]) -> list
     return out
 
 
-def residuals_at(engine: Engine, space: ModelSpace, values, trials: list[PreparedTrial]) -> list[np.ndarray]:
-    """Simulated minus measured angles (n, 2) rad of each trial at `values`."""
-    return _residuals(engine.run((space, values, trial) for trial in trials), trials)
+def residuals_at(engine: Engine, space: ModelSpace, values, trials: list[PreparedTrial],
+                 max_step: float | None = None) -> list[np.ndarray]:
+    """Simulated minus measured angles (n, 2) rad of each trial at `values` (max_step: s,
+    default the engine's)."""
+    return _residuals(engine.run(((space, values, trial) for trial in trials), max_step=max_step), trials)
 
 
 def _flat(residuals: list[np.ndarray]) -> np.ndarray:
@@ -60,8 +63,11 @@ def _steps(space: ModelSpace, values: np.ndarray) -> np.ndarray:
     return np.where(values + h > space.upper, -h, h)
 
 
-def jacobian(engine: Engine, space: ModelSpace, values, trials, base: np.ndarray) -> np.ndarray:
-    """d(residual)/d(values) (N, p) by forward differences, all columns simulated at once."""
+def jacobian(engine: Engine, space: ModelSpace, values, trials, base: np.ndarray,
+             max_step: float | None = None) -> np.ndarray:
+    """d(residual)/d(values) (N, p) by forward differences, all columns simulated at once.
+    base: the flat residual at `values`, simulated at the same max_step (s, default the
+    engine's): a difference across two step sizes would be their integration error."""
     values = np.asarray(values, dtype=float)
     steps = _steps(space, values)
     jobs = []
@@ -69,7 +75,7 @@ def jacobian(engine: Engine, space: ModelSpace, values, trials, base: np.ndarray
         shifted = values.copy()
         shifted[i] += steps[i]
         jobs.extend((space, shifted, trial) for trial in trials)
-    simulated = engine.run(jobs)
+    simulated = engine.run(jobs, max_step=max_step)
     columns = []
     for i in range(values.size):
         shifted = _flat(_residuals(simulated[i * len(trials):(i + 1) * len(trials)], trials))
@@ -148,6 +154,7 @@ def fit_space(engine: Engine, space: ModelSpace, trials: list[PreparedTrial], st
     start = np.clip(start, lower + 1e-9 * span, upper - 1e-9 * span)
     evaluations = 0
     cache: dict[bytes, np.ndarray] = {}
+    coarse = True  # differences at JACOBIAN_MAX_STEP, until that step disagrees with the fit's own
 
     def residual(values):
         nonlocal evaluations
@@ -158,22 +165,32 @@ def fit_space(engine: Engine, space: ModelSpace, trials: list[PreparedTrial], st
         return flat
 
     def jac(values):
+        nonlocal coarse
         base = cache.get(values.tobytes())
         if base is None:
             base = residual(values)
+        if coarse:
+            coarse_base = _flat(residuals_at(engine, space, values, trials, max_step=JACOBIAN_MAX_STEP))
+            if np.sqrt(np.mean((coarse_base - base) ** 2)) <= JACOBIAN_TOLERANCE:
+                return jacobian(engine, space, values, trials, coarse_base, max_step=JACOBIAN_MAX_STEP)
+            coarse = False  # a stiff model here (e.g. strong hysteresis): so it stays
         return jacobian(engine, space, values, trials, base)
 
     if len(space.parameters):
         result = optimize.least_squares(residual, start, jac=jac, bounds=(lower, upper), x_scale="jac",
                                         method="trf", xtol=1e-8, ftol=1e-8, gtol=1e-8, max_nfev=max_iterations)
-        values = result.x
+        # trf returns the residual and the Jacobian at result.x (it recomputes the Jacobian after
+        # every accepted step, and a rejected one leaves x where both were taken): no third pass
+        values, flat, jac_final = result.x, result.fun, result.jac
     else:
         values = start
-    residuals = residuals_at(engine, space, values, trials)
-    jac_final = jacobian(engine, space, values, trials, _flat(residuals))
+        flat = _flat(residuals_at(engine, space, values, trials))
+        jac_final = np.zeros((flat.size, 0))
+    ends = np.cumsum([0] + [2 * t.samples for t in trials])
+    residuals = [flat[ends[k]:ends[k + 1]].reshape(-1, 2) for k in range(len(trials))]
     effective_n, covariance = fit_statistics(space, residuals, jac_final)
     return Fit(space=space, values=values, residuals=residuals, jacobian=jac_final, effective_n=effective_n,
-               covariance=covariance, seconds=time.perf_counter() - began, evaluations=evaluations + 1)
+               covariance=covariance, seconds=time.perf_counter() - began, evaluations=max(evaluations, 1))
 
 
 def _bounded_step(curvature, gradient, values, lower, upper) -> np.ndarray:

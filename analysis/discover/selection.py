@@ -111,9 +111,9 @@ def _prior(space: ModelSpace, current: dict[str, float], effect: str) -> np.ndar
 
 def _screen(engine, subject: Subject, subject_now: Subject, current: Fit, effects, name: str, trials,
             refit_base: bool) -> Candidate:
-    """Fit candidate `name`'s own parameters with the current model held; scored as if jointly
-    fitted: its held-out error takes one step in all parameters, with the Jacobian of the
-    current model's columns and the screen's own."""
+    """Fit candidate `name`'s own parameters with the current model held, as if jointly fitted:
+    the Jacobian has the current model's columns and the screen's own, so that a candidate not
+    refitted jointly is scored (`_score`) with one step in all parameters."""
     space = ModelSpace(subject_now, (name,), refit_base=False)
     screen = fit_space(engine, space, trials, max_iterations=20)
     switches = len(space.switches(name))
@@ -129,9 +129,7 @@ def _screen(engine, subject: Subject, subject_now: Subject, current: Fit, effect
     effective_n, covariance = fit_statistics(joint_space, screen.residuals, jac)
     fit = Fit(space=joint_space, values=values, residuals=screen.residuals, jacobian=jac, effective_n=effective_n,
               covariance=covariance, seconds=screen.seconds, evaluations=screen.evaluations)
-    candidate = Candidate(name=name, fit=fit, screen_p_value=p_value)
-    _score(engine, candidate, current, trials)
-    return candidate
+    return Candidate(name=name, fit=fit, screen_p_value=p_value)
 
 
 def _joint_fit(engine, subject: Subject, effects: tuple[str, ...], refit_base: bool, start: dict[str, float],
@@ -197,6 +195,7 @@ def run_round(engine: Engine, subject: Subject, current: Fit, effects: tuple[str
         if candidate.name not in refitted:
             candidate.reasons = [f"screen not significant (p = {candidate.screen_p_value:.2g})"
                                  if candidate.screen_p_value >= level else "screened out by better candidates"]
+            _score(engine, candidate, current, trials)  # the refitted are scored on their joint fit
     for k, candidate in enumerate(promising[:MAX_JOINT_FITS]):
         progress(f"round {index}: joint fit of {candidate.name} ({k + 1}/{min(len(promising), MAX_JOINT_FITS)})")
         start = {**candidate.fit.as_dict(), **warm_starts.get(candidate.name, {})}
