@@ -327,7 +327,7 @@ def main() -> int:
 
         capacity = run_end_to_end(0.0, 0.0, directory, count=args.capacity_messages)
         results["end_to_end_capacity"] = capacity
-        print(f"\n2. end to end: publisher process -> Zenoh (loopback) -> recorder process -> MCAP")
+        print("\n2. end to end: publisher process -> Zenoh (loopback) -> recorder process -> MCAP")
         print(f"   a. unpaced, {args.capacity_messages:,} messages as fast as the publisher can with BLOCK "
               f"(it then takes a CPU of its own):")
         print(f"      published {capacity['publish_rate']:,.0f}/s, all in the file at {capacity['write_rate']:,.0f}/s "
