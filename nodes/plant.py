@@ -11,8 +11,9 @@ Tick k is the state at t_k = k / rate_hz; the stimulation answering tick k is he
   [t_k, t_k+1) with the latest stimulation received; if the answer to k is not there yet it is
   *late* (counted, never waited for). An answer that never arrives at all is *missed*.
 
-The last diagnostics message (counters.final = 1) carries the whole session's counts and the
-state-to-stimulation latency percentiles (us), measured on this node's monotonic clock.
+The 1 Hz diagnostics carry the last second's period, latency and tick-deviation statistics; the
+last message (counters.final = 1) carries the whole session's counts and the state-to-stimulation
+latency percentiles (us), measured on this node's monotonic clock.
 """
 
 from __future__ import annotations
@@ -65,6 +66,7 @@ class PlantNode:
         self.deviation_ns: list[int] = []
         self._last_diagnostics = time.monotonic()
         self._interval_periods: list[int] = []
+        self._interval_start = (0, 0)  # where this interval's latencies and deviations begin
 
     # --- messages ---------------------------------------------------------------------------
     def publish_state(self, tick: int) -> None:
@@ -103,10 +105,15 @@ class PlantNode:
             return
         self._last_diagnostics = now
         counters = {"ticks": self.ticks_published, "answered": len(self.answered), "final": int(final)}
-        counters.update({f"latency_{k}": v for k, v in percentiles_us(self.latencies_ns).items()})
-        if self.deviation_ns:
-            counters["period_deviation_p99_us"] = int(round(np.percentile(np.abs(self.deviation_ns), 99) / 1e3))
-            counters["period_deviation_max_us"] = int(round(np.max(np.abs(self.deviation_ns)) / 1e3))
+        # the 1 Hz messages describe the last interval, the final one the whole session: over the
+        # whole session so far, the percentiles cost 9 ms a second after a minute at 500 Hz
+        latencies = self.latencies_ns if final else self.latencies_ns[self._interval_start[0]:]
+        deviations = self.deviation_ns if final else self.deviation_ns[self._interval_start[1]:]
+        self._interval_start = (len(self.latencies_ns), len(self.deviation_ns))
+        counters.update({f"latency_{k}": v for k, v in percentiles_us(latencies).items()})
+        if deviations:
+            counters["period_deviation_p99_us"] = int(round(np.percentile(np.abs(deviations), 99) / 1e3))
+            counters["period_deviation_max_us"] = int(round(np.max(np.abs(deviations)) / 1e3))
         periods = self.period_ns if final else self._interval_periods
         message = Diagnostics(seq=self.seq["diagnostics"], stamp_ns=time.time_ns(), node="plant",
                               period=period_stats(periods), late=self.late, missed=self.missed,
