@@ -2,7 +2,8 @@
 
 A node's loop checks the returned event; its ``finally`` then does the safe thing (the
 stimulator publishes zero output, the recorder finishes its file). `freeze_startup_heap` is
-called once a node is built and warmed up, just before its loop.
+called once a node is built and warmed up, just before its loop; it also warms up the loop
+statistics (`fesloop.nodes.stats`).
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ from __future__ import annotations
 import gc
 import signal
 import threading
+
+from fesloop.nodes.stats import warm_up
 
 __all__ = ["stop_on_signals", "freeze_startup_heap"]
 
@@ -37,5 +40,6 @@ def freeze_startup_heap() -> None:
     (the loop keeps few objects). Call it before declaring liveliness: the plant starts ticking
     as soon as it sees every token.
     """
+    warm_up()  # the loops' statistics, whose first call would cost 20 ms inside the loop
     gc.collect()
     gc.freeze()
