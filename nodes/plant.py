@@ -65,8 +65,7 @@ class PlantNode:
         self.period_ns: list[int] = []
         self.deviation_ns: list[int] = []
         self._last_diagnostics = time.monotonic()
-        self._interval_periods: list[int] = []
-        self._interval_start = (0, 0)  # where this interval's latencies and deviations begin
+        self._interval_start = (0, 0, 0)  # where this interval's latencies, deviations and periods begin
 
     # --- messages ---------------------------------------------------------------------------
     def publish_state(self, tick: int) -> None:
@@ -80,7 +79,6 @@ class PlantNode:
         self.seq["joint_state"] += 1
         if self.sent_ns:
             self.period_ns.append(now - self.sent_ns[-1])
-            self._interval_periods.append(now - self.sent_ns[-1])
         self.sent_ns.append(now)
         self.ticks_published += 1
 
@@ -107,20 +105,19 @@ class PlantNode:
         counters = {"ticks": self.ticks_published, "answered": len(self.answered), "final": int(final)}
         # the 1 Hz messages describe the last interval, the final one the whole session: over the
         # whole session so far, the percentiles cost 9 ms a second after a minute at 500 Hz
-        latencies = self.latencies_ns if final else self.latencies_ns[self._interval_start[0]:]
-        deviations = self.deviation_ns if final else self.deviation_ns[self._interval_start[1]:]
-        self._interval_start = (len(self.latencies_ns), len(self.deviation_ns))
+        series = (self.latencies_ns, self.deviation_ns, self.period_ns)
+        latencies, deviations, periods = (values[0 if final else start:]
+                                          for values, start in zip(series, self._interval_start))
+        self._interval_start = tuple(len(values) for values in series)
         counters.update({f"latency_{k}": v for k, v in percentiles_us(latencies).items()})
         if deviations:
             counters["period_deviation_p99_us"] = int(round(np.percentile(np.abs(deviations), 99) / 1e3))
             counters["period_deviation_max_us"] = int(round(np.max(np.abs(deviations)) / 1e3))
-        periods = self.period_ns if final else self._interval_periods
         message = Diagnostics(seq=self.seq["diagnostics"], stamp_ns=time.time_ns(), node="plant",
                               period=period_stats(periods), late=self.late, missed=self.missed,
                               rejected=self.rejected, counters=counters)
         self.bus.put("diagnostics", encode(message))
         self.seq["diagnostics"] += 1
-        self._interval_periods = []
 
     # --- the two clock modes ----------------------------------------------------------------
     def run_lockstep(self) -> None:

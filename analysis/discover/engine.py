@@ -7,7 +7,6 @@ time grid, which a set of measured trials does not have.
 
 from __future__ import annotations
 
-import math
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -18,25 +17,12 @@ from fesloop.leg import layout
 from fesloop.leg.integrator import integrate
 from fesloop.leg.trial import Trial
 
-__all__ = ["PreparedTrial", "prepare", "Engine", "FIT_MAX_STEP", "JACOBIAN_MAX_STEP", "JACOBIAN_TOLERANCE"]
+__all__ = ["PreparedTrial", "prepare", "Engine", "FIT_MAX_STEP"]
 
 FIT_MAX_STEP = 5e-3
 """RK4 step used while fitting, s: 2 steps per 10 ms sample, within 6e-5 rad of the accurate
 default (bench_leg), 150x below 0.5 deg of goniometer noise, and half the cost of 2.5 ms."""
 
-JACOBIAN_MAX_STEP = 1e-2
-"""RK4 step of a fit's finite differences, s: one step per 10 ms sample, half the cost. The
-Jacobian only points the fit's steps (and its intervals); every residual a fit accepts or a test
-compares is simulated at FIT_MAX_STEP. Used only while it agrees with FIT_MAX_STEP within
-JACOBIAN_TOLERANCE at the point differenced."""
-
-JACOBIAN_TOLERANCE = math.radians(0.005)
-"""RMS angle difference, rad, between the two steps' residuals up to which the coarse Jacobian is
-used: 1 % of the goniometer noise. Measured on the hidden-leg trials (10 ms against 5 ms):
-fatigue 0.0007 deg, stretch reflex 0.0002, joint friction at 2.5 and 1.2 N m 0.004 (the
-columns within 12 %); passive hysteresis at fraction 0.2 gives 0.008 and at 0.5 0.055 deg,
-where RK4 at 10 ms is past its stability on the stiff smoothed sign near zero velocity and the
-columns are wrong by 1000x."""
 
 @dataclass(frozen=True)
 class PreparedTrial:

@@ -17,17 +17,32 @@ to itself. `tests/test_discover.py` compares this with true refits.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from fesloop.analysis.discover.engine import JACOBIAN_MAX_STEP, JACOBIAN_TOLERANCE, Engine, PreparedTrial
+from fesloop.analysis.discover.engine import Engine, PreparedTrial
 from fesloop.analysis.discover.space import ModelSpace
 from fesloop.analysis.discover.statistics import effective_samples
 from fesloop.analysis.identify.estimate import covariance_from_jacobian
 
 __all__ = ["Fit", "fit_space", "fit_statistics", "residuals_at", "heldout_residuals"]
+
+JACOBIAN_MAX_STEP = 1e-2
+"""RK4 step of a fit's finite differences, s: one step per 10 ms sample, half the cost. The
+Jacobian only points the fit's steps (and its intervals); every residual a fit accepts or a test
+compares is simulated at the engine's step (engine.FIT_MAX_STEP). Used only while it agrees with
+that step within JACOBIAN_TOLERANCE at the point differenced."""
+
+JACOBIAN_TOLERANCE = math.radians(0.005)
+"""RMS angle difference, rad, between the two steps' residuals up to which the coarse Jacobian is
+used: 1 % of the goniometer noise. Measured on the hidden-leg trials (10 ms against 5 ms):
+fatigue 0.0007 deg, stretch reflex 0.0002, joint friction at 2.5 and 1.2 N m 0.004 (the
+columns within 12 %); passive hysteresis at fraction 0.2 gives 0.008 and at 0.5 0.055 deg,
+where RK4 at 10 ms is past its stability on the stiff smoothed sign near zero velocity and the
+columns are wrong by 1000x."""
 
 _DIVERGED = 1.0  # rad: the residual of a sample whose simulation went non-finite
 _PRIOR_WEIGHT = 1e-4  # fold regularisation, relative to the full data's curvature per parameter; 1e-2
