@@ -8,6 +8,9 @@ plant owns the clock and ends the session), then stops the others in an order th
 nothing: controller, stimulator (it drives every channel to zero on the way out), recorder
 last. SIGINT/SIGTERM to the launcher stops the plant early and takes the same path, so the
 recording is always finished and the summary always printed.
+
+While the session runs, the launcher reads the plant's 1 Hz diagnostics and prints a progress
+line at the first one (the loop is ticking) and then every `PROGRESS_PERIOD_S`.
 """
 
 from __future__ import annotations
@@ -22,13 +25,20 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fesloop.msgs import DecodeError, Diagnostics, decode
 from fesloop.nodes.bus import NodeBus, ZenohSettings
 from fesloop.nodes.config import SessionConfig, load_session
 
-__all__ = ["NODE_NAMES", "Launch", "launch", "free_port"]
+__all__ = ["NODE_NAMES", "Launch", "launch", "free_port", "say"]
 
 NODE_NAMES = ("recorder", "stimulator", "controller", "plant")
 STOP_TIMEOUT_S = 15.0
+PROGRESS_PERIOD_S = 10.0
+
+
+def say(text: str) -> None:
+    """Print a line now: stdout is block-buffered when it is a pipe, and progress must not wait."""
+    print(text, flush=True)
 
 
 def free_port() -> int:
@@ -56,7 +66,7 @@ def _node_command(name: str, config: SessionConfig, listen: str, connect: list[s
     return command
 
 
-def launch(config_path: str | Path, *, progress=print) -> Launch:
+def launch(config_path: str | Path, *, progress=say) -> Launch:
     config = load_session(config_path)
     names = [n for n in NODE_NAMES if n != "recorder" or config.recorder.enabled]
     # A fixed full mesh: every node listens on its own port and connects to the hub and to every
@@ -75,7 +85,8 @@ def launch(config_path: str | Path, *, progress=print) -> Launch:
     processes: dict[str, subprocess.Popen] = {}
     readers: dict[str, threading.Thread] = {}
     try:
-        with NodeBus("launcher", ZenohSettings(listen=(hub,), connect=(), gossip=False), namespace=config.namespace):
+        with NodeBus("launcher", ZenohSettings(listen=(hub,), connect=(), gossip=False), namespace=config.namespace,
+                     subscribes=("diagnostics",)) as bus:
             for index, name in enumerate(names):
                 connect = [hub] + [endpoints[earlier] for earlier in names[:index]]
                 processes[name] = subprocess.Popen(
@@ -85,6 +96,7 @@ def launch(config_path: str | Path, *, progress=print) -> Launch:
             progress(f"session {config.name}: {config.mode} at {config.rate_hz:g} Hz for {config.duration_s:g} s")
             progress("  nodes: " + ", ".join(f"{name} {endpoints[name]}" for name in names))
             plant = processes["plant"]
+            next_progress_s = 0.0
             while plant.poll() is None:
                 failed = [n for n, p in processes.items() if n != "plant" and p.poll() is not None]
                 if failed:
@@ -94,7 +106,12 @@ def launch(config_path: str | Path, *, progress=print) -> Launch:
                 if stop_requested.is_set():
                     _stop(plant)
                     break
-                time.sleep(0.05)
+                inbound = bus.inbox.get(timeout_s=0.05)
+                if inbound is not None and time.monotonic() >= next_progress_s:
+                    line = _progress_line(inbound.payload, config)
+                    if line:
+                        progress(line)
+                        next_progress_s = time.monotonic() + PROGRESS_PERIOD_S
             _wait(plant)
             time.sleep(0.2)  # let the last answers and diagnostics reach the recorder
             for name in ("controller", "stimulator", "recorder"):
@@ -117,6 +134,19 @@ def launch(config_path: str | Path, *, progress=print) -> Launch:
             result.recording = Path(line.removeprefix("recording: ").strip())
             break
     return result
+
+
+def _progress_line(payload: bytes, config: SessionConfig) -> str | None:
+    """A progress line from one of the plant's diagnostics; None for other nodes' messages."""
+    try:
+        diagnostics = decode(Diagnostics, payload)
+    except DecodeError:
+        return None  # a stranger on the topic: the recorder keeps it, the progress line ignores it
+    if diagnostics.node != "plant" or diagnostics.counters.get("final"):
+        return None
+    ticks = diagnostics.counters.get("ticks", 0)
+    return (f"  {ticks / config.rate_hz:.0f} s of {config.duration_s:g} s: {ticks} ticks, late {diagnostics.late}, "
+            f"missed {diagnostics.missed}, latency p50 {diagnostics.counters.get('latency_p50_us', 0)} us")
 
 
 def _collect_output(process: subprocess.Popen, sink: dict, name: str) -> threading.Thread:

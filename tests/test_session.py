@@ -61,21 +61,28 @@ def test_sigterm_finishes_the_recording_and_prints_the_summary(tmp_path):
     config = write_config(tmp_path, "stopped", mode="realtime", duration_s=60.0)
     process = subprocess.Popen([sys.executable, "-m", "fesloop.cli", "run", str(config)], stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    recordings = tmp_path / "recordings"
-    # wait until the session is under way: a recording exists and grows
-    while time.monotonic() < deadline and not (recordings.exists() and any(recordings.iterdir())):
-        time.sleep(0.2)
-    time.sleep(3.0)
+    # wait until the loop ticks: the launcher prints a progress line at the plant's first
+    # diagnostics. (A recording exists earlier, while the nodes still start: on a loaded CI
+    # machine that was two seconds before the first tick.)
+    before = []
+    for line in process.stdout:
+        before.append(line)
+        if " ticks, late " in line:
+            break
+    assert " ticks, late " in before[-1], "".join(before)
+    time.sleep(1.5)
     process.send_signal(signal.SIGTERM)
-    stdout, stderr = process.communicate(timeout=60)
+    rest, stderr = process.communicate(timeout=60)
+    stdout = "".join(before) + rest
     assert process.returncode == 0, stderr
-    assert "tracking RMS" in stdout and "recording:" in stdout
+    assert "tracking RMS" in stdout and "recording:" in stdout and "interrupted" in stdout
     path = stdout.split("recording:")[-1].split()[0]
     session = read_session(path)
     assert session.complete
-    ticks = len(session.topic("joint_state"))
-    assert 100 < ticks < 6000
+    ticks = [e.data["tick"] for e in session.topic("joint_state")]
+    assert ticks == list(range(len(ticks)))
+    # one second of ticks before the progress line, 1.5 s after it; far fewer than the 6001 asked for
+    assert 200 < len(ticks) < 1500
 
 
 @pytest.mark.parametrize("text, key", [

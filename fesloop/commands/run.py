@@ -26,11 +26,12 @@ def run(args: argparse.Namespace) -> int:
     return 0 if summary.get("complete") or summary.get("interrupted") else 1
 
 
-def run_session(config_path, *, json_path=None, progress=print) -> dict:
+def run_session(config_path, *, json_path=None, progress=None) -> dict:
     from fesloop.analysis.recording import read_session
     from fesloop.analysis.summary import format_summary, session_summary
-    from fesloop.nodes.launcher import launch
+    from fesloop.nodes.launcher import launch, say
 
+    progress = progress or say
     result = launch(config_path, progress=progress)
     failed = {name: code for name, code in result.exit_codes.items() if code not in (0, None)}
     if result.recording is None:
