@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-__all__ = ["session_summary", "tracking_errors", "format_summary"]
+__all__ = ["session_summary", "unrecorded_summary", "tracking_errors", "format_summary"]
 
 
 def tracking_errors(session) -> dict[str, np.ndarray]:
@@ -37,10 +37,7 @@ def _final_diagnostics(session, node: str):
 
 def session_summary(session) -> dict:
     errors = tracking_errors(session)
-    states = session.topic("joint_state")
     final = _final_diagnostics(session, "plant")
-    plant = final.data if final is not None else {}
-    counters = plant.get("counters", {})
     # faults while the session ran: after the plant's last tick the watchdog trips by design
     end_ns = final.log_time_ns if final is not None else float("inf")
     faults = sorted({fault for entry in session.topic("stimulator/status") if entry.log_time_ns <= end_ns
@@ -52,13 +49,38 @@ def session_summary(session) -> dict:
     def peak(values):
         return float(math.degrees(np.max(np.abs(values)))) if values.size else None
 
-    return {
+    summary = {
         "session": session.info.get("config_name", session.path.stem),
         "mode": session.info.get("mode"),
         "rate_hz": float(session.info["rate_hz"]) if "rate_hz" in session.info else None,
-        "ticks": len(states),
+        "ticks": len(session.topic("joint_state")),
         "rms_deg": {"hip": rms(errors["hip"]), "knee": rms(errors["knee"])},
         "max_deg": {"hip": peak(errors["hip"]), "knee": peak(errors["knee"])},
+    }
+    summary.update(_loop_figures(final.data if final is not None else {}))
+    summary.update({"stimulator_faults": faults, "recording": str(session.path)})
+    return summary
+
+
+def unrecorded_summary(name: str, mode: str, rate_hz: float, plant_diagnostics: dict | None) -> dict:
+    """The summary of a session without a recording ([recorder] enabled = false), from the
+    plant's final diagnostics as the launcher heard them: the loop's figures, no tracking
+    error (that needs the recorded states and references)."""
+    diagnostics = plant_diagnostics or {}
+    nothing = {"hip": None, "knee": None}
+    summary = {"session": name, "mode": mode, "rate_hz": float(rate_hz),
+               "ticks": int(diagnostics.get("counters", {}).get("ticks", 0)),
+               "rms_deg": nothing, "max_deg": dict(nothing)}
+    summary.update(_loop_figures(diagnostics))
+    summary.update({"stimulator_faults": [], "recording": None})
+    return summary
+
+
+def _loop_figures(plant: dict) -> dict:
+    """Late/missed/rejected counts, latency, period deviation and scheduling from the plant's
+    final diagnostics (a dict as recorded; empty if there was none)."""
+    counters = plant.get("counters", {})
+    return {
         "late": int(plant.get("late", 0)),
         "missed": int(plant.get("missed", 0)),
         "rejected": int(plant.get("rejected", 0)),
@@ -66,9 +88,8 @@ def session_summary(session) -> dict:
                        "max": counters.get("latency_max_us")},
         "period_deviation_us": {"p99": counters.get("period_deviation_p99_us"),
                                 "max": counters.get("period_deviation_max_us")},
-        "stimulator_faults": faults,
+        "realtime_priority": counters.get("realtime_priority"),  # the plant's SCHED_FIFO priority, 0: normal
         "complete": bool(counters.get("final", 0)),
-        "recording": str(session.path),
     }
 
 
@@ -84,7 +105,11 @@ def format_summary(summary: dict) -> str:
         f"  late {summary['late']}, missed {summary['missed']}, rejected {summary['rejected']}",
         f"  latency state->stimulation: p50 {latency['p50']} us, p99 {latency['p99']} us, max {latency['max']} us",
     ]
+    priority = summary.get("realtime_priority")
+    if priority is not None:  # recordings from before it was counted do not say
+        lines.append(f"  scheduling: SCHED_FIFO priority {priority}" if priority else "  scheduling: normal")
     if summary["stimulator_faults"]:
         lines.append(f"  stimulator faults: {', '.join(summary['stimulator_faults'])}")
-    lines.append(f"  recording: {summary['recording']}")
+    lines.append(f"  recording: {summary['recording']}" if summary["recording"]
+                 else "  recording: none ([recorder] enabled = false; no tracking error without one)")
     return "\n".join(lines)

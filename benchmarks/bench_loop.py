@@ -1,10 +1,14 @@
 """The closed loop over Zenoh on this machine: the floor, realtime quality, lockstep speed.
 
     python benchmarks/bench_loop.py [--seconds 60] [--quick] [--only realtime|lockstep]
+                                    [--realtime-priority 50]
+
+Floor and loop are scheduled alike: SCHED_FIFO at --realtime-priority where permitted (the
+sessions' default, 50), else the normal scheduler with the short slice the nodes then ask for
+(see fesloop.nodes.scheduling); the first line says which.
 
 1. Floor: a bare 100-byte Zenoh ping-pong between two processes on loopback (peer mode,
-   callbacks handing samples to the main thread through a queue, and the scheduler slice the
-   nodes ask for, as our nodes do).
+   callbacks handing samples to the main thread through a queue, scheduled as the nodes are).
 2. Realtime at 100 Hz and at 500 Hz for --seconds with the recorder on (`fesloop run`):
    tick period deviation p99, late stimulations, state-to-stimulation latency p50/p99.
 3. Lockstep: closed-loop ticks per second (three hops a tick: plant -> controller ->
@@ -33,13 +37,15 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from node_cpu import NodeCpu, process_cpu_s  # noqa: E402 - the benchmarks folder is no package
+from fesloop.nodes.config import DEFAULT_REALTIME_PRIORITY  # noqa: E402
+from fesloop.nodes.scheduling import realtime_permitted  # noqa: E402
 SUBJECT = REPO / "subjects" / "default.toml"
 
 ECHO = textwrap.dedent("""
     import queue, sys, time, zenoh
     from fesloop.nodes.bus import ZenohSettings, zenoh_config
-    from fesloop.nodes.scheduling import prefer_short_waits
-    prefer_short_waits()
+    from fesloop.nodes.scheduling import schedule_loop
+    schedule_loop(int(sys.argv[2]))
     port = int(sys.argv[1])
     inbox = queue.SimpleQueue()
     with zenoh.open(zenoh_config(ZenohSettings(listen=(), connect=(f"tcp/127.0.0.1:{port}",), gossip=False))) as s:
@@ -56,7 +62,7 @@ ECHO = textwrap.dedent("""
 """)
 
 
-def ping_pong(count: int = 3000) -> dict:
+def ping_pong(realtime_priority: int, count: int = 3000) -> dict:
     import queue
 
     import numpy as np
@@ -64,16 +70,16 @@ def ping_pong(count: int = 3000) -> dict:
 
     from fesloop.nodes.bus import ZenohSettings, zenoh_config
     from fesloop.nodes.launcher import free_port
-    from fesloop.nodes.scheduling import prefer_short_waits
+    from fesloop.nodes.scheduling import schedule_loop
 
-    prefer_short_waits()  # as the nodes do; this process runs nothing else afterwards
+    schedule_loop(realtime_priority)  # as the nodes do; this process runs nothing else afterwards
     port = free_port()
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(zenoh_config(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",), gossip=False))) as session:
         sub = session.declare_subscriber("bench/pong", lambda sample: inbox.put(time.perf_counter_ns()))
         pub = session.declare_publisher("bench/ping", congestion_control=zenoh.CongestionControl.DROP, express=True,
                                         priority=zenoh.Priority.REAL_TIME)
-        echo = subprocess.Popen([sys.executable, "-c", ECHO, str(port)])
+        echo = subprocess.Popen([sys.executable, "-c", ECHO, str(port), str(realtime_priority)])
         try:
             deadline = time.monotonic() + 30
             while not any(r.ok for r in session.liveliness().get("bench/@node/echo", timeout=0.5)):
@@ -110,12 +116,14 @@ def load() -> str:
     return f"load {one:.2f} (5 min {five:.2f})"
 
 
-def write_config(directory: Path, name: str, mode: str, rate_hz: float, seconds: float, recorder: bool = True) -> Path:
+def write_config(directory: Path, name: str, mode: str, rate_hz: float, seconds: float, realtime_priority: int,
+                 recorder: bool = True) -> Path:
     config = directory / f"{name}.toml"
     config.write_text(textwrap.dedent(f"""
         name = "{name}"
         rate_hz = {rate_hz}
         mode = "{mode}"
+        realtime_priority = {realtime_priority}
         duration_s = {seconds}
         model = "{SUBJECT}"
         [plant]
@@ -143,19 +151,20 @@ def plant_loop(launch_result) -> tuple[int, float, float | None]:
     return int(match.group(1)), float(match.group(2)), None if match.group(4) is None else float(match.group(4))
 
 
-def lockstep_without_recorder(directory: Path, ticks: int) -> tuple[int, float, dict]:
+def lockstep_without_recorder(directory: Path, ticks: int, realtime_priority: int) -> tuple[int, float, dict]:
     """Ticks, plant loop seconds, CPU us per tick per node."""
     from fesloop.nodes.launcher import launch
 
-    config = write_config(directory, "lockstep-norec", "lockstep", 100, ticks / 100, recorder=False)
+    config = write_config(directory, "lockstep-norec", "lockstep", 100, ticks / 100, realtime_priority, recorder=False)
     with NodeCpu(os.getpid()) as cpu:  # the launcher runs in this process: the nodes are our children
         ticks, loop_s, start = plant_loop(launch(config, progress=lambda *_: None))
     return ticks, loop_s, {} if start is None else cpu.per_tick_us(start, start + loop_s, ticks - 1)
 
 
-def session(directory: Path, name: str, mode: str, rate_hz: float, seconds: float) -> tuple[dict, NodeCpu]:
+def session(directory: Path, name: str, mode: str, rate_hz: float, seconds: float,
+            realtime_priority: int) -> tuple[dict, NodeCpu]:
     """The summary of a `fesloop run` session, and its nodes' CPU samples."""
-    config = write_config(directory, name, mode, rate_hz, seconds)
+    config = write_config(directory, name, mode, rate_hz, seconds, realtime_priority)
     summary_path = directory / f"{name}.json"
     started = time.perf_counter()
     process = subprocess.Popen([sys.executable, "-m", "fesloop.cli", "run", str(config), "--json", str(summary_path)],
@@ -181,10 +190,16 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=60.0, help="length of each realtime session, s")
     parser.add_argument("--quick", action="store_true", help="10 s sessions (a smoke run, not the figures)")
     parser.add_argument("--only", choices=("realtime", "lockstep"), help="after the floor, run only these sessions")
+    parser.add_argument("--realtime-priority", type=int, default=DEFAULT_REALTIME_PRIORITY,
+                        help="SCHED_FIFO priority of the floor's processes and the loop's nodes; 0: the normal "
+                             "scheduler (default: the session default)")
     args = parser.parse_args()
     seconds = 10.0 if args.quick else args.seconds
+    priority = args.realtime_priority if realtime_permitted(args.realtime_priority) else 0
+    print("scheduling of the floor and the loop: " + (f"SCHED_FIFO priority {priority}" if priority else
+          f"normal (SCHED_FIFO {args.realtime_priority} not permitted)" if args.realtime_priority else "normal"))
 
-    floor = ping_pong()
+    floor = ping_pong(priority)
     print(f"floor: Zenoh ping-pong between two processes, 100 B: p50 {floor['p50_us']:.0f} us, "
           f"p99 {floor['p99_us']:.0f} us, max {floor['max_us']:.0f} us ({floor['samples']} round trips), "
           f"CPU {floor['cpu_us']:.0f} us a round trip (both processes); {load()}")
@@ -193,7 +208,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench-loop-") as tmp:
         directory = Path(tmp)
         for rate in (100, 500) if args.only != "lockstep" else ():
-            result, _ = session(directory, f"realtime{rate}", "realtime", rate, seconds)
+            result, _ = session(directory, f"realtime{rate}", "realtime", rate, seconds, priority)
             latency = result["latency_us"]
             print(f"realtime {rate} Hz, {seconds:g} s, recorder on: {result['ticks']} ticks, "
                   f"late {result['late']}, missed {result['missed']}; "
@@ -205,13 +220,13 @@ def main() -> int:
             return 0
         ticks = 3000 if args.quick else 12000
         floor_rate = 1e6 / one_tick_floor_us
-        bare_ticks, bare_s, bare_cpu = lockstep_without_recorder(directory, ticks)
+        bare_ticks, bare_s, bare_cpu = lockstep_without_recorder(directory, ticks, priority)
         bare_rate = (bare_ticks - 1) / bare_s
         print(f"lockstep, recorder off: {bare_ticks} ticks in {bare_s:.2f} s (plant loop) = {bare_rate:.0f} ticks/s "
               f"({bare_rate / floor_rate:.2f}x the floor of {floor_rate:.0f} ticks/s at 1.5 round trips a tick); "
               f"{load()}")
         print(f"  {cpu_line(bare_cpu, one_tick_cpu_floor_us)}")
-        result, cpu = session(directory, "lockstep", "lockstep", 100, ticks / 100)
+        result, cpu = session(directory, "lockstep", "lockstep", 100, ticks / 100, priority)
         from fesloop.analysis.recording import read_session
 
         recording = read_session(result["recording"])

@@ -6,6 +6,8 @@
     duration_s = 10.0
     model = "../subjects/default.toml"   # the controller's subject model; "default" = shipped
     namespace = "leg"          # topic prefix
+    realtime_priority = 50     # SCHED_FIFO priority of plant, controller, stimulator; 0 = normal
+                               # scheduling (refused without the privilege: see nodes.scheduling)
 
     [plant]        model (the "truth" leg, default: the top-level model), max_step_s,
                    initial_hip_deg, initial_knee_deg, noise_deg (goniometer noise, 1 sigma),
@@ -30,11 +32,13 @@ from pathlib import Path
 
 from fesloop.errors import UserError
 from fesloop.nodes.bus import ZenohSettings
+from fesloop.nodes.scheduling import MAX_PRIORITY
 from fesloop.tomlcheck import Table, load_toml
 
 __all__ = ["SessionConfig", "PlantSettings", "RecorderSettings", "load_session", "MODES"]
 
 MODES = ("lockstep", "realtime")
+DEFAULT_REALTIME_PRIORITY = 50  # ros2_control's controller manager asks for the same
 
 
 @dataclass(frozen=True)
@@ -68,6 +72,7 @@ class SessionConfig:
     duration_s: float
     model: str
     namespace: str
+    realtime_priority: int  # SCHED_FIFO priority asked for the loop's nodes; 0: the normal scheduler
     plant: PlantSettings
     controller: dict
     reference_table: dict
@@ -142,6 +147,7 @@ def load_session(path: str | Path, *, check_parts: bool = True) -> SessionConfig
     namespace = top.string("namespace", "leg")
     if not namespace or any(c in namespace for c in "*$?#@ ") or namespace.startswith("/") or namespace.endswith("/"):
         raise top.error("namespace", "a Zenoh key prefix without wildcards, e.g. 'leg'", namespace)
+    realtime_priority = top.integer("realtime_priority", DEFAULT_REALTIME_PRIORITY, low=0, high=MAX_PRIORITY)
 
     from fesloop.leg.simulation import DEFAULT_MAX_STEP
 
@@ -195,7 +201,8 @@ def load_session(path: str | Path, *, check_parts: bool = True) -> SessionConfig
     top.finish()
 
     config = SessionConfig(path=path, text=text, name=name, rate_hz=rate_hz, mode=mode, duration_s=duration_s,
-                           model=model, namespace=namespace, plant=plant, controller=controller,
+                           model=model, namespace=namespace, realtime_priority=realtime_priority,
+                           plant=plant, controller=controller,
                            reference_table=reference_table, stimulator=stimulator_table,
                            stimulator_backend=backend, recorder=recorder, zenoh=zenoh_settings)
     if check_parts:

@@ -30,7 +30,7 @@ from fesloop.msgs.types import Activation, ControllerSwap, Diagnostics, JointRef
 from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import SessionConfig, build_controller
 from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
-from fesloop.nodes.scheduling import prefer_short_waits
+from fesloop.nodes.scheduling import schedule_loop
 from fesloop.nodes.stats import period_stats
 
 __all__ = ["run_controller", "ControllerHost"]
@@ -120,7 +120,7 @@ class ControllerHost:
 
 def run_controller(config: SessionConfig) -> int:
     stop = stop_on_signals()
-    prefer_short_waits()  # before the Zenoh session: its threads inherit it
+    realtime_priority = schedule_loop(config.realtime_priority)  # before the Zenoh session: its threads inherit it
     host = ControllerHost(config)
     periods: list[int] = []
     last_answer_ns = None
@@ -153,15 +153,16 @@ def run_controller(config: SessionConfig) -> int:
                 last_answer_ns = now_ns
             if time.monotonic() - last_report >= 1.0:
                 last_report = time.monotonic()
-                _publish_diagnostics(bus, host, periods)
+                _publish_diagnostics(bus, host, periods, realtime_priority)
                 periods = []
-        _publish_diagnostics(bus, host, periods)
+        _publish_diagnostics(bus, host, periods, realtime_priority)
     return 0
 
 
-def _publish_diagnostics(bus: NodeBus, host: ControllerHost, periods) -> None:
+def _publish_diagnostics(bus: NodeBus, host: ControllerHost, periods, realtime_priority: int) -> None:
     message = Diagnostics(seq=host.seq["diagnostics"], stamp_ns=time.time_ns(), node="controller",
                           period=period_stats(periods), late=0, missed=0, rejected=host.rejected,
-                          counters={"answered": host.answered, "swaps": host.swaps})
+                          counters={"answered": host.answered, "swaps": host.swaps,
+                                    "realtime_priority": realtime_priority})
     bus.put("diagnostics", encode(message))
     host.seq["diagnostics"] += 1

@@ -15,6 +15,7 @@ line at the first one (the loop is ticking) and then every `PROGRESS_PERIOD_S`.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -28,6 +29,7 @@ from pathlib import Path
 from fesloop.msgs import DecodeError, Diagnostics, decode
 from fesloop.nodes.bus import NodeBus, ZenohSettings
 from fesloop.nodes.config import SessionConfig, load_session
+from fesloop.nodes.scheduling import realtime_permitted
 
 __all__ = ["NODE_NAMES", "Launch", "launch", "free_port", "say"]
 
@@ -56,6 +58,7 @@ class Launch:
     exit_codes: dict[str, int] = field(default_factory=dict)
     interrupted: bool = False
     stdout: dict[str, str] = field(default_factory=dict)
+    plant_diagnostics: dict | None = None  # the last diagnostics the plant published (its final one)
 
 
 def _node_command(name: str, config: SessionConfig, listen: str, connect: list[str]) -> list[str]:
@@ -81,6 +84,10 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
         result.interrupted = True
         stop_requested.set()
 
+    if config.realtime_priority and not realtime_permitted(config.realtime_priority):
+        progress(f"  scheduling: SCHED_FIFO priority {config.realtime_priority} is not permitted here (it needs root "
+                 f"or `ulimit -r` >= {config.realtime_priority}): the nodes run under the normal scheduler; "
+                 "realtime_priority = 0 in the config asks for that and silences this line")
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     processes: dict[str, subprocess.Popen] = {}
     readers: dict[str, threading.Thread] = {}
@@ -107,13 +114,16 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
                     _stop(plant)
                     break
                 inbound = bus.inbox.get(timeout_s=0.05)
-                if inbound is not None and time.monotonic() >= next_progress_s:
-                    line = _progress_line(inbound.payload, config)
-                    if line:
-                        progress(line)
+                diagnostics = _plant_diagnostics(inbound)
+                if diagnostics is not None:
+                    result.plant_diagnostics = diagnostics
+                    if time.monotonic() >= next_progress_s and not diagnostics["counters"].get("final"):
+                        progress(_progress_line(diagnostics, config))
                         next_progress_s = time.monotonic() + PROGRESS_PERIOD_S
             _wait(plant)
             time.sleep(0.2)  # let the last answers and diagnostics reach the recorder
+            while (inbound := bus.inbox.get(0)) is not None:  # the plant's final diagnostics
+                result.plant_diagnostics = _plant_diagnostics(inbound) or result.plant_diagnostics
             for name in ("controller", "stimulator", "recorder"):
                 if name in processes:
                     _stop(processes[name])
@@ -136,17 +146,23 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
     return result
 
 
-def _progress_line(payload: bytes, config: SessionConfig) -> str | None:
-    """A progress line from one of the plant's diagnostics; None for other nodes' messages."""
-    try:
-        diagnostics = decode(Diagnostics, payload)
-    except DecodeError:
-        return None  # a stranger on the topic: the recorder keeps it, the progress line ignores it
-    if diagnostics.node != "plant" or diagnostics.counters.get("final"):
+def _plant_diagnostics(inbound) -> dict | None:
+    """The plant's diagnostics in `inbound` as a dict (as a recording holds it); None for other
+    nodes' messages, nothing, or what fails to decode."""
+    if inbound is None:
         return None
-    ticks = diagnostics.counters.get("ticks", 0)
-    return (f"  {ticks / config.rate_hz:.0f} s of {config.duration_s:g} s: {ticks} ticks, late {diagnostics.late}, "
-            f"missed {diagnostics.missed}, latency p50 {diagnostics.counters.get('latency_p50_us', 0)} us")
+    try:
+        diagnostics = decode(Diagnostics, inbound.payload)
+    except DecodeError:
+        return None  # a stranger on the topic: the recorder keeps it, the launcher ignores it
+    return json.loads(inbound.payload) if diagnostics.node == "plant" else None
+
+
+def _progress_line(diagnostics: dict, config: SessionConfig) -> str:
+    counters = diagnostics["counters"]
+    ticks = counters.get("ticks", 0)
+    return (f"  {ticks / config.rate_hz:.0f} s of {config.duration_s:g} s: {ticks} ticks, late {diagnostics['late']}, "
+            f"missed {diagnostics['missed']}, latency p50 {counters.get('latency_p50_us', 0)} us")
 
 
 def _collect_output(process: subprocess.Popen, sink: dict, name: str) -> threading.Thread:

@@ -29,7 +29,7 @@ from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import SessionConfig
 from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
 from fesloop.nodes.plant_model import Plant
-from fesloop.nodes.scheduling import prefer_short_waits
+from fesloop.nodes.scheduling import schedule_loop
 from fesloop.nodes.stats import percentiles_us, period_stats
 
 __all__ = ["run_plant", "PlantNode"]
@@ -66,6 +66,7 @@ class PlantNode:
         self.deviation_ns: list[int] = []
         self._last_diagnostics = time.monotonic()
         self._interval_start = (0, 0, 0)  # where this interval's latencies, deviations and periods begin
+        self.realtime_priority = 0  # the SCHED_FIFO priority the node runs at (0: normal), for diagnostics
 
     # --- messages ---------------------------------------------------------------------------
     def publish_state(self, tick: int) -> None:
@@ -102,7 +103,8 @@ class PlantNode:
         if not final and now - self._last_diagnostics < 1.0:
             return
         self._last_diagnostics = now
-        counters = {"ticks": self.ticks_published, "answered": len(self.answered), "final": int(final)}
+        counters = {"ticks": self.ticks_published, "answered": len(self.answered), "final": int(final),
+                    "realtime_priority": self.realtime_priority}
         # the 1 Hz messages describe the last interval, the final one the whole session: over the
         # whole session so far, the percentiles cost 9 ms a second after a minute at 500 Hz
         series = (self.latencies_ns, self.deviation_ns, self.period_ns)
@@ -175,7 +177,7 @@ class PlantNode:
 
 def run_plant(config: SessionConfig) -> int:
     stop = stop_on_signals()
-    prefer_short_waits()  # before the Zenoh session: its threads inherit it
+    realtime_priority = schedule_loop(config.realtime_priority)  # before the Zenoh session: its threads inherit it
     # lockstep: the loop waits on stim straight from Zenoh (the throughput case; its timeout may end
     # a wake period late); realtime keeps the inbox's exact timed waits for its deadlines
     lockstep = config.mode == "lockstep"
@@ -184,6 +186,7 @@ def run_plant(config: SessionConfig) -> int:
                  wake_period_s=min(0.02, config.plant.stim_timeout_ms / 4e3), wait_for=config.peers_of("plant"),
                  wait_timeout_s=config.plant.start_timeout_s) as bus:
         node = PlantNode(config, bus, stop)
+        node.realtime_priority = realtime_priority
         freeze_startup_heap()
         started_unix = time.time()  # printed: benchmarks read the nodes' CPU over the loop's span
         started = time.perf_counter()

@@ -1,4 +1,20 @@
-"""How a node of the loop asks the Linux scheduler for short waits, without privileges.
+"""How a node of the loop asks the Linux scheduler for the CPU: SCHED_FIFO where permitted,
+else short waits, which need no privileges.
+
+`schedule_loop(priority)` is what the plant, the controller host and the stimulator call first:
+with ``priority`` > 0 it asks for SCHED_FIFO at that priority (1-99), as a control loop on a
+real rig runs (ros2_control's controller manager asks for SCHED_FIFO 50 the same way and goes
+on without it when refused). That needs root with CAP_SYS_NICE, or an rtprio limit
+(``ulimit -r``, /etc/security/limits.conf) of at least the priority. Refused, or with
+priority 0, the node runs under the normal scheduler with `prefer_short_waits`. Linux's real-time
+throttling (sched_rt_runtime_us, 95 % of each second by default) keeps a runaway FIFO node from
+taking a CPU for good. Measured here (lockstep, 6000 ticks, recorder off, eight interleaved
+pairs on the shared 2-core machine): SCHED_FIFO 50 was faster in seven, 1124-1706 ticks/s
+(median 1315) against 1015-1263 (median 1204) under the normal scheduler; realtime at 100 Hz
+(two pairs of 10 s) kept its period deviation p99 at 239-282 us against 325-367 us and its
+state-to-stimulation latency max at 2.4-2.7 ms against 3.7-4.8 ms.
+
+Short waits, the fallback:
 
 Measured here (2 vCPUs shared with another engineer's fits, Linux 6.18): in our sessions the
 nodes' threads waited longer for a CPU than they ran (schedstat). A node of the loop wakes for
@@ -20,10 +36,13 @@ from __future__ import annotations
 import ctypes
 import os
 import platform
+import threading
 
-__all__ = ["prefer_short_waits", "SLICE_S"]
+__all__ = ["schedule_loop", "realtime_permitted", "use_realtime_priority", "prefer_short_waits", "SLICE_S",
+           "MAX_PRIORITY"]
 
 SLICE_S = 100e-6  # the shortest request Linux accepts
+MAX_PRIORITY = 99  # SCHED_FIFO priorities are 1-99 on Linux
 _SCHED_SETATTR = {"x86_64": 314, "aarch64": 274}  # syscall numbers
 _SCHED_FLAG_KEEP_POLICY = 0x08  # leave the policy (SCHED_OTHER, or what a user chose) alone
 
@@ -52,3 +71,35 @@ def prefer_short_waits(slice_s: float = SLICE_S) -> bool:
     except (OSError, AttributeError):
         return False
 
+
+
+def use_realtime_priority(priority: int) -> bool:
+    """Put the calling thread, and the threads it starts later, under SCHED_FIFO at `priority`
+    (1-99). True if the kernel took it; False, with nothing changed, where it refused."""
+    if not 0 < priority <= MAX_PRIORITY or not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError:  # PermissionError without the privilege; EINVAL where the policy is unknown
+        return False
+    return True
+
+
+def schedule_loop(priority: int) -> int:
+    """Schedule a loop node's thread (before its Zenoh session opens: Zenoh's threads inherit
+    it): SCHED_FIFO at `priority` where permitted, else short waits. Returns the SCHED_FIFO
+    priority obtained, 0 for the normal scheduler."""
+    if use_realtime_priority(priority):
+        return priority
+    prefer_short_waits()
+    return 0
+
+
+def realtime_permitted(priority: int) -> bool:
+    """Whether this process may use SCHED_FIFO at `priority`, asked on a throwaway thread so
+    that the caller's own scheduling does not change (Linux sets the policy per thread)."""
+    answer = []
+    probe = threading.Thread(target=lambda: answer.append(use_realtime_priority(priority)), name="sched probe")
+    probe.start()
+    probe.join()
+    return bool(answer and answer[0])

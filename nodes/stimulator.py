@@ -37,7 +37,7 @@ from fesloop.msgs.types import Activation, Channel, Diagnostics, EStop, JointSta
 from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import SessionConfig, build_stimulator
 from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
-from fesloop.nodes.scheduling import prefer_short_waits
+from fesloop.nodes.scheduling import schedule_loop
 from fesloop.nodes.stats import period_stats
 from fesloop.nodes.stimulation import ZERO
 
@@ -156,7 +156,7 @@ class StimulatorNode:
 
 def run_stimulator(config: SessionConfig) -> int:
     stop = stop_on_signals()
-    prefer_short_waits()  # before the Zenoh session: its threads inherit it
+    realtime_priority = schedule_loop(config.realtime_priority)  # before the Zenoh session: its threads inherit it
     timer_s = min(config.period_s, 0.005)
     periods: list[int] = []
     last_report = time.monotonic()
@@ -194,18 +194,19 @@ def run_stimulator(config: SessionConfig) -> int:
                 node.on_timer(now_s)
                 if time.monotonic() - last_report >= 1.0:
                     last_report = time.monotonic()
-                    _publish_diagnostics(bus, node, periods)
+                    _publish_diagnostics(bus, node, periods, realtime_priority)
                     periods = []
         finally:
             node.send(node.core.disarm())
             node.send_status(force=True)
-            _publish_diagnostics(bus, node, periods)
+            _publish_diagnostics(bus, node, periods, realtime_priority)
             time.sleep(0.05)
     return 0
 
 
-def _publish_diagnostics(bus: NodeBus, node: StimulatorNode, periods) -> None:
+def _publish_diagnostics(bus: NodeBus, node: StimulatorNode, periods, realtime_priority: int) -> None:
     counters = {k: int(v) for k, v in node.core.status().counters.items()}
+    counters["realtime_priority"] = realtime_priority
     message = Diagnostics(seq=node.seq["diagnostics"], stamp_ns=time.time_ns(), node="stimulator",
                           period=period_stats(periods), late=0, missed=0, rejected=node.rejected, counters=counters)
     bus.put("diagnostics", encode(message))

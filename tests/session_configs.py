@@ -10,14 +10,16 @@ SUBJECT = REPO / "subjects" / "default.toml"
 
 def write_config(directory: Path, name: str = "session", *, mode: str = "lockstep", rate_hz: float = 100,
                  duration_s: float = 5.0, extra: str = "", stimulator: str = "", plant: str = "",
-                 recorder: bool = True) -> Path:
-    """A knee-sine PID session on the default subject; `extra` is appended verbatim."""
+                 recorder: bool = True, top: str = "") -> Path:
+    """A knee-sine PID session on the default subject; `top` goes in among the top-level keys,
+    `extra` is appended verbatim."""
     text = f'''
 name = "{name}"
 rate_hz = {rate_hz}
 mode = "{mode}"
 duration_s = {duration_s}
 model = "{SUBJECT}"
+{top}
 
 [plant]
 initial_knee_deg = 5.0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -12,15 +13,16 @@ import numpy as np
 import pytest
 
 from fesloop.analysis.recording import read_session
-from fesloop.nodes.config import load_session
+from fesloop.nodes.config import DEFAULT_REALTIME_PRIORITY, load_session
+from fesloop.nodes.scheduling import realtime_permitted
 from fesloop.nodes.offline import run_offline
 from session_configs import write_config
 
 
-def run_session(config, tmp_path, timeout=180):
+def run_session(config, tmp_path, timeout=180, prefix=()):
     summary_path = tmp_path / "summary.json"
-    completed = subprocess.run([sys.executable, "-m", "fesloop.cli", "run", str(config), "--json", str(summary_path)],
-                               capture_output=True, text=True, timeout=timeout)
+    completed = subprocess.run([*prefix, sys.executable, "-m", "fesloop.cli", "run", str(config), "--json",
+                                str(summary_path)], capture_output=True, text=True, timeout=timeout)
     assert completed.returncode == 0, completed.stderr + completed.stdout
     return json.loads(summary_path.read_text()), completed
 
@@ -38,6 +40,37 @@ def test_lockstep_session_equals_the_offline_loop(tmp_path):
     assert np.ptp(recorded[:, 1]) > np.radians(20)
     assert summary["ticks"] == 501 and summary["missed"] == 0
     assert "tracking RMS" in completed.stdout and summary["recording"] in completed.stdout
+    # the loop's nodes run at the default SCHED_FIFO priority where this machine permits it
+    expected = DEFAULT_REALTIME_PRIORITY if realtime_permitted(DEFAULT_REALTIME_PRIORITY) else 0
+    assert summary["realtime_priority"] == expected
+    diagnostics = [e.data for e in session.topic("diagnostics") if e.data["node"] in ("controller", "stimulator")]
+    assert {d["node"] for d in diagnostics} == {"controller", "stimulator"}
+    assert all(d["counters"]["realtime_priority"] == expected for d in diagnostics)
+
+
+def test_a_session_without_the_recorder_still_prints_its_summary(tmp_path):
+    config = write_config(tmp_path, "unrecorded", mode="lockstep", duration_s=1.0, recorder=False)
+    summary, completed = run_session(config, tmp_path)
+    assert summary["ticks"] == 101 and summary["missed"] == 0 and summary["complete"]
+    assert summary["recording"] is None and summary["rms_deg"] == {"hip": None, "knee": None}
+    assert summary["latency_us"]["p50"] > 0
+    assert "recording: none ([recorder] enabled = false" in completed.stdout
+    assert not (tmp_path / "recordings").exists()
+
+
+def test_without_the_privilege_the_loop_runs_normally_and_says_so(tmp_path):
+    # Where this process may use SCHED_FIFO (root), the session runs without CAP_SYS_NICE
+    # (util-linux setpriv), as an ordinary user's would; elsewhere it is refused anyway.
+    prefix = ()
+    if realtime_permitted(20):
+        if shutil.which("setpriv") is None:
+            pytest.skip("SCHED_FIFO is permitted here and setpriv, to take the privilege away, is missing")
+        prefix = ("setpriv", "--bounding-set=-sys_nice")
+    config = write_config(tmp_path, "unprivileged", mode="lockstep", duration_s=1.0, top="realtime_priority = 20")
+    summary, completed = run_session(config, tmp_path, prefix=prefix)
+    assert "SCHED_FIFO priority 20 is not permitted here" in completed.stdout
+    assert "scheduling: normal" in completed.stdout
+    assert summary["realtime_priority"] == 0 and summary["ticks"] == 101 and summary["missed"] == 0
 
 
 def test_realtime_session_records_every_tick_once_in_order(tmp_path):
@@ -89,6 +122,7 @@ def test_sigterm_finishes_the_recording_and_prints_the_summary(tmp_path):
     ("rate_hz = 'fast'", "rate_hz"),
     ("mode = 'sometimes'", "mode"),
     ("duration_s = -1", "duration_s"),
+    ("realtime_priority = 100", "realtime_priority"),
     ("colour = 'blue'", "colour"),
     ("[plant]\nnoise_deg = -1", "plant.noise_deg"),
     ("[plant]\nnoise = 1", "plant.noise"),

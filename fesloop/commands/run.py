@@ -28,16 +28,20 @@ def run(args: argparse.Namespace) -> int:
 
 def run_session(config_path, *, json_path=None, progress=None) -> dict:
     from fesloop.analysis.recording import read_session
-    from fesloop.analysis.summary import format_summary, session_summary
+    from fesloop.analysis.summary import format_summary, session_summary, unrecorded_summary
     from fesloop.nodes.launcher import launch, say
 
     progress = progress or say
     result = launch(config_path, progress=progress)
     failed = {name: code for name, code in result.exit_codes.items() if code not in (0, None)}
-    if result.recording is None:
+    config = result.config
+    if result.recording is not None:
+        summary = session_summary(read_session(result.recording))
+    elif not config.recorder.enabled:
+        summary = unrecorded_summary(config.name, config.mode, config.rate_hz, result.plant_diagnostics)
+    else:
         raise UserError(f"{config_path}: the session left no recording "
                         f"(node exit codes: {result.exit_codes}); see the messages above")
-    summary = session_summary(read_session(result.recording))
     summary["interrupted"] = result.interrupted
     summary["exit_codes"] = result.exit_codes
     progress(format_summary(summary))
