@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 
+from fesloop.nodes.scheduling import describe
+
 __all__ = ["session_summary", "unrecorded_summary", "tracking_errors", "format_summary"]
 
 
@@ -67,10 +69,9 @@ def unrecorded_summary(name: str, mode: str, rate_hz: float, plant_diagnostics: 
     plant's final diagnostics as the launcher heard them: the loop's figures, no tracking
     error (that needs the recorded states and references)."""
     diagnostics = plant_diagnostics or {}
-    nothing = {"hip": None, "knee": None}
     summary = {"session": name, "mode": mode, "rate_hz": float(rate_hz),
                "ticks": int(diagnostics.get("counters", {}).get("ticks", 0)),
-               "rms_deg": nothing, "max_deg": dict(nothing)}
+               "rms_deg": {"hip": None, "knee": None}, "max_deg": {"hip": None, "knee": None}}
     summary.update(_loop_figures(diagnostics))
     summary.update({"stimulator_faults": [], "recording": None})
     return summary
@@ -107,7 +108,7 @@ def format_summary(summary: dict) -> str:
     ]
     priority = summary.get("realtime_priority")
     if priority is not None:  # recordings from before it was counted do not say
-        lines.append(f"  scheduling: SCHED_FIFO priority {priority}" if priority else "  scheduling: normal")
+        lines.append(f"  scheduling: {describe(priority)}")
     if summary["stimulator_faults"]:
         lines.append(f"  stimulator faults: {', '.join(summary['stimulator_faults'])}")
     lines.append(f"  recording: {summary['recording']}" if summary["recording"]

@@ -38,7 +38,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from node_cpu import NodeCpu, process_cpu_s  # noqa: E402 - the benchmarks folder is no package
 from fesloop.nodes.config import DEFAULT_REALTIME_PRIORITY  # noqa: E402
-from fesloop.nodes.scheduling import realtime_permitted  # noqa: E402
+from fesloop.nodes.scheduling import describe, realtime_permitted  # noqa: E402
 SUBJECT = REPO / "subjects" / "default.toml"
 
 ECHO = textwrap.dedent("""
@@ -196,8 +196,8 @@ def main() -> int:
     args = parser.parse_args()
     seconds = 10.0 if args.quick else args.seconds
     priority = args.realtime_priority if realtime_permitted(args.realtime_priority) else 0
-    print("scheduling of the floor and the loop: " + (f"SCHED_FIFO priority {priority}" if priority else
-          f"normal (SCHED_FIFO {args.realtime_priority} not permitted)" if args.realtime_priority else "normal"))
+    refused = f" (SCHED_FIFO {args.realtime_priority} not permitted)" if args.realtime_priority and not priority else ""
+    print(f"scheduling of the floor and the loop: {describe(priority)}{refused}")
 
     floor = ping_pong(priority)
     print(f"floor: Zenoh ping-pong between two processes, 100 B: p50 {floor['p50_us']:.0f} us, "

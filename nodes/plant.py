@@ -44,7 +44,7 @@ def stimulation_levels(stim: Stimulation) -> np.ndarray:
 class PlantNode:
     """The plant's loop, given an open bus. Counters are public for the tests and the summary."""
 
-    def __init__(self, config: SessionConfig, bus: NodeBus, stop):
+    def __init__(self, config: SessionConfig, bus: NodeBus, stop, realtime_priority: int = 0):
         self.config = config
         self.bus = bus
         self.stop = stop
@@ -66,7 +66,7 @@ class PlantNode:
         self.deviation_ns: list[int] = []
         self._last_diagnostics = time.monotonic()
         self._interval_start = (0, 0, 0)  # where this interval's latencies, deviations and periods begin
-        self.realtime_priority = 0  # the SCHED_FIFO priority the node runs at (0: normal), for diagnostics
+        self.realtime_priority = realtime_priority  # SCHED_FIFO priority it runs at (0: normal), for diagnostics
 
     # --- messages ---------------------------------------------------------------------------
     def publish_state(self, tick: int) -> None:
@@ -185,8 +185,7 @@ def run_plant(config: SessionConfig) -> int:
                  subscribes=() if lockstep else ("stim",), waits_on="stim" if lockstep else None,
                  wake_period_s=min(0.02, config.plant.stim_timeout_ms / 4e3), wait_for=config.peers_of("plant"),
                  wait_timeout_s=config.plant.start_timeout_s) as bus:
-        node = PlantNode(config, bus, stop)
-        node.realtime_priority = realtime_priority
+        node = PlantNode(config, bus, stop, realtime_priority)
         freeze_startup_heap()
         started_unix = time.time()  # printed: benchmarks read the nodes' CPU over the loop's span
         started = time.perf_counter()

@@ -38,8 +38,8 @@ import os
 import platform
 import threading
 
-__all__ = ["schedule_loop", "realtime_permitted", "use_realtime_priority", "prefer_short_waits", "SLICE_S",
-           "MAX_PRIORITY"]
+__all__ = ["schedule_loop", "realtime_permitted", "use_realtime_priority", "prefer_short_waits", "describe",
+           "SLICE_S", "MAX_PRIORITY"]
 
 SLICE_S = 100e-6  # the shortest request Linux accepts
 MAX_PRIORITY = 99  # SCHED_FIFO priorities are 1-99 on Linux
@@ -72,7 +72,6 @@ def prefer_short_waits(slice_s: float = SLICE_S) -> bool:
         return False
 
 
-
 def use_realtime_priority(priority: int) -> bool:
     """Put the calling thread, and the threads it starts later, under SCHED_FIFO at `priority`
     (1-99). True if the kernel took it; False, with nothing changed, where it refused."""
@@ -103,3 +102,8 @@ def realtime_permitted(priority: int) -> bool:
     probe.start()
     probe.join()
     return bool(answer and answer[0])
+
+
+def describe(priority: int) -> str:
+    """What `schedule_loop`'s result means, for people: "SCHED_FIFO priority 50" or "normal"."""
+    return f"SCHED_FIFO priority {priority}" if priority else "normal"

@@ -102,7 +102,7 @@ def test_sigterm_finishes_the_recording_and_prints_the_summary(tmp_path):
         before.append(line)
         if " ticks, late " in line:
             break
-    assert " ticks, late " in before[-1], "".join(before)
+    assert before and " ticks, late " in before[-1], "".join(before)
     time.sleep(1.5)
     process.send_signal(signal.SIGTERM)
     rest, stderr = process.communicate(timeout=60)
