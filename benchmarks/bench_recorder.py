@@ -35,7 +35,6 @@ import json
 import os
 import platform
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -202,17 +201,12 @@ with zenoh.open(zenoh_config(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",)))) 
 """
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
 def run_end_to_end(rate: float, seconds: float, directory: Path, *, count: int = 0) -> dict:
     """One recorder session fed by one publisher process. count > 0: `count` messages as fast
     as possible with CongestionControl.BLOCK (nothing can drop: the capacity); else `rate`
     messages/s for `seconds` with DROP (the control topics' QoS)."""
     from fesloop.analysis.recording import read_session
+    from fesloop.nodes.bus import free_port
 
     port = free_port()
     config = directory / f"e2e-{int(rate)}-{count}.toml"

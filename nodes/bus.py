@@ -38,8 +38,12 @@ reach, so one listening node is enough on one machine.
 from __future__ import annotations
 
 import json
+import random
+import re
+import socket
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import zenoh
 
@@ -47,7 +51,8 @@ from fesloop.errors import UserError
 from fesloop.nodes.inbox import Inbox
 from fesloop.nodes.waker import Waker
 
-__all__ = ["ZenohSettings", "zenoh_config", "NodeBus", "Inbound", "NodesUnreachable", "LIVELINESS_PREFIX"]
+__all__ = ["ZenohSettings", "zenoh_config", "NodeBus", "Inbound", "NodesUnreachable", "LIVELINESS_PREFIX",
+           "free_ports", "free_port"]
 
 LIVELINESS_PREFIX = "@node"
 _DELETE = zenoh.SampleKind.DELETE
@@ -101,6 +106,66 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     return config
 
 
+def free_ports(count: int, host: str = "127.0.0.1") -> list[int]:
+    """`count` distinct TCP ports on `host` that nothing holds now, for nodes to listen on.
+
+    They come from outside the kernel's ephemeral range, on purpose: the kernel takes the source
+    port of every outgoing connection from that range, so a port it hands out there (bind to port
+    0) can be taken by another node's connect() between our probe and the node's own bind. CI saw
+    exactly that: the recorder's connection to the hub took the stimulator's port, and the
+    stimulator failed with "Address already in use". Outside the range, only a listener can.
+    """
+    first_ephemeral, last_ephemeral = _ephemeral_range()
+    candidates = [*range(max(20000, first_ephemeral - 12000), first_ephemeral), *range(last_ephemeral + 1, 65536)]
+    chooser = random.SystemRandom()  # not the seeded module state: two launches must not pick alike
+    probes: list[socket.socket] = []
+    try:
+        while len(probes) < count:
+            probe = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            try:
+                probe.bind((host, chooser.choice(candidates)))  # no SO_REUSEADDR: a port in TIME_WAIT is not free
+            except OSError:
+                probe.close()
+                continue
+            probes.append(probe)  # held until all are chosen, so that they differ
+        return [probe.getsockname()[1] for probe in probes]
+    finally:
+        for probe in probes:
+            probe.close()
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """One port as `free_ports` chooses them."""
+    return free_ports(1, host)[0]
+
+
+def _ephemeral_range() -> tuple[int, int]:
+    try:
+        first, last = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(first), int(last)
+    except (OSError, ValueError):
+        return 49152, 65535  # IANA's dynamic range (macOS and Windows use it)
+
+
+class NodeStartError(UserError):
+    """Zenoh refused to open a node's session: an endpoint is taken or malformed."""
+
+
+def _open_session(name: str, config: zenoh.Config, settings: ZenohSettings) -> zenoh.Session:
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as error:
+        # Zenoh's message names the endpoint and the OS error, then the Rust source lines
+        reason = re.sub(r"\s*at \S+\.rs:\d+\.?", "", str(error))
+        reason = reason.replace("[", "").replace("]", "").strip().rstrip(".")
+        hint = ""
+        if "already in use" in reason:
+            hint = ": another process listens on that port; choose another with --listen or [zenoh] listen"
+        raise NodeStartError(f"node {name}: Zenoh could not open its session (listen {', '.join(settings.listen)}"
+                             f"{'; connect ' + ', '.join(settings.connect) if settings.connect else ''}): "
+                             f"{reason}{hint}") from None
+
+
 class NodesUnreachable(RuntimeError):
     """The nodes a node must reach did not appear in time."""
 
@@ -146,7 +211,7 @@ class NodeBus:
             # Zenoh stamps each sample as it arrives (in its receive thread): the receive time
             # of a batched sample does not depend on when the loop drains it
             config.insert_json5("timestamping/enabled", "true")
-        self._session = zenoh.open(config)
+        self._session = _open_session(self.name, config, self.settings)
         self._publishers = {}
         self._subscribers = []
         self._batches = []

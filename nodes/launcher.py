@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -27,11 +26,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fesloop.msgs import DecodeError, Diagnostics, decode
-from fesloop.nodes.bus import NodeBus, ZenohSettings
+from fesloop.nodes.bus import NodeBus, ZenohSettings, free_ports
 from fesloop.nodes.config import SessionConfig, load_session
 from fesloop.nodes.scheduling import realtime_permitted
 
-__all__ = ["NODE_NAMES", "Launch", "launch", "free_port", "say"]
+__all__ = ["NODE_NAMES", "Launch", "launch", "say"]
 
 NODE_NAMES = ("recorder", "stimulator", "controller", "plant")
 STOP_TIMEOUT_S = 15.0
@@ -41,12 +40,6 @@ PROGRESS_PERIOD_S = 10.0
 def say(text: str) -> None:
     """Print a line now: stdout is block-buffered when it is a pipe, and progress must not wait."""
     print(text, flush=True)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 @dataclass
@@ -75,8 +68,8 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
     # A fixed full mesh: every node listens on its own port and connects to the hub and to every
     # node started before it. With gossip, two peers could dial each other at once and Zenoh
     # replaced one link with the other mid-session, losing a second of messages on it.
-    hub = f"tcp/127.0.0.1:{free_port()}"
-    endpoints = {name: f"tcp/127.0.0.1:{free_port()}" for name in names}
+    hub, *node_endpoints = (f"tcp/127.0.0.1:{port}" for port in free_ports(1 + len(names)))
+    endpoints = dict(zip(names, node_endpoints))
     result = Launch(config=config)
     stop_requested = threading.Event()
 

@@ -14,7 +14,7 @@ from contextlib import contextmanager
 import zenoh
 
 from fesloop.nodes.bus import ZenohSettings, zenoh_config
-from fesloop.nodes.launcher import free_port
+from fesloop.nodes.bus import free_port
 
 
 class Peer:

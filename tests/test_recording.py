@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import textwrap
@@ -26,6 +25,7 @@ from fesloop.errors import UserError
 from fesloop.msgs.codec import decode, encode
 from fesloop.msgs.schema import DIALECT, json_schema
 from fesloop.msgs.types import (Activation, Diagnostics, EStop, Joint, JointState, PeriodStats)
+from fesloop.nodes.bus import free_port
 from fesloop.nodes.config import RecorderSettings, load_session
 from fesloop.nodes.recording import SessionWriter, recording_path
 
@@ -269,12 +269,6 @@ def test_sigkill_loses_at_most_the_last_flush_period(tmp_path):
 
 # --- (c) the recorder node over Zenoh ---------------------------------------------------------
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
 def _hub(port: int) -> zenoh.Session:
     config = zenoh.Config()
     config.insert_json5("mode", '"peer"')
@@ -296,7 +290,7 @@ def _wait_alive(session: zenoh.Session, key: str, timeout_s: float, child: subpr
 
 @pytest.mark.parametrize("stop_signal, count", [(signal.SIGTERM, 2000), (signal.SIGINT, 200)])
 def test_recorder_process_records_every_sample_exactly_once(tmp_path, stop_signal, count):
-    port = _free_port()
+    port = free_port()
     config_path = _session_toml(tmp_path, extra=f'\n[zenoh]\nconnect = ["tcp/127.0.0.1:{port}"]\n')
     with _hub(port) as session:
         child = subprocess.Popen([sys.executable, "-m", "fesloop.nodes.recorder", "--config", str(config_path)],

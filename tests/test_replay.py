@@ -20,7 +20,7 @@ import pytest
 from mcap.reader import make_reader
 
 from bus_helpers import Peer, stop_node
-from fesloop.nodes.launcher import free_port
+from fesloop.nodes.bus import free_port
 from session_configs import write_config
 
 # Generous bounds: other test suites may share the 2 CPUs. Measured idle: the replayer's own

@@ -5,14 +5,17 @@ from __future__ import annotations
 import json
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from fesloop.analysis.recording import read_session
+from fesloop.nodes.bus import free_ports
 from fesloop.nodes.config import DEFAULT_REALTIME_PRIORITY, load_session
 from fesloop.nodes.scheduling import realtime_permitted
 from fesloop.nodes.offline import run_offline
@@ -142,3 +145,31 @@ def test_bad_config_is_exit_2_naming_the_key(tmp_path, text, key):
     lines = completed.stderr.strip().splitlines()
     assert len(lines) == 1 and key in lines[0] and str(path) in lines[0], lines
     assert not (tmp_path / "recordings").exists()  # nothing started
+
+
+def test_a_node_on_a_taken_port_is_exit_2_naming_the_node_and_the_endpoint(tmp_path):
+    config = write_config(tmp_path, "taken")
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        endpoint = f"tcp/127.0.0.1:{holder.getsockname()[1]}"
+        completed = subprocess.run([sys.executable, "-m", "fesloop.cli", "node", "stimulator", "--config", str(config),
+                                    "--listen", endpoint], capture_output=True, text=True, timeout=120)
+    assert completed.returncode == 2, completed.stderr
+    assert "Traceback" not in completed.stderr
+    lines = completed.stderr.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert "node stimulator" in lines[0] and endpoint in lines[0] and "already in use" in lines[0], lines[0]
+    assert ".rs:" not in lines[0]  # Zenoh's Rust source lines are noise to a user
+
+
+def test_launcher_ports_are_distinct_free_and_outside_the_ephemeral_range():
+    # outgoing connections take their source port from the ephemeral range: a port chosen
+    # there could be taken by another node's connect() before the node listening on it binds
+    first, last = (int(n) for n in Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+    ports = free_ports(200)
+    assert len(set(ports)) == 200
+    assert not [port for port in ports if first <= port <= last]
+    for port in ports[:20]:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+            probe.bind(("127.0.0.1", port))

@@ -67,7 +67,7 @@ def parse_rate(text: str) -> float:
 
 def run(args: argparse.Namespace) -> int:
     from fesloop.nodes.bus import NodeBus, ZenohSettings
-    from fesloop.nodes.launcher import free_port
+    from fesloop.nodes.bus import free_port
     from fesloop.nodes.lifecycle import stop_on_signals
     from fesloop.nodes.replayer import NODE_NAME, Replayer, load_recording, normalise_prefix, plan_replay
     from fesloop.nodes.scheduling import prefer_short_waits
