@@ -52,7 +52,7 @@ from fesloop.nodes.inbox import Inbox
 from fesloop.nodes.waker import Waker
 
 __all__ = ["ZenohSettings", "zenoh_config", "NodeBus", "Inbound", "NodesUnreachable", "LIVELINESS_PREFIX",
-           "free_ports", "free_port"]
+           "NodeStartError", "free_ports", "free_port"]
 
 LIVELINESS_PREFIX = "@node"
 _DELETE = zenoh.SampleKind.DELETE
@@ -148,22 +148,25 @@ def _ephemeral_range() -> tuple[int, int]:
 
 
 class NodeStartError(UserError):
-    """Zenoh refused to open a node's session: an endpoint is taken or malformed."""
+    """Zenoh refused to open a node's session: an endpoint is taken, malformed or not this
+    machine's. `reason` is Zenoh's own message without its Rust source lines."""
+
+    def __init__(self, node: str, settings: ZenohSettings, reason: str):
+        self.reason = reason
+        hint = ""
+        if "already in use" in reason:
+            hint = ": another process listens on that port; choose another with --listen or [zenoh] listen"
+        connect = f"; connect {', '.join(settings.connect)}" if settings.connect else ""
+        super().__init__(f"node {node}: Zenoh could not open its session (listen {', '.join(settings.listen)}{connect}): "
+                         f"{reason}{hint}")
 
 
 def _open_session(name: str, config: zenoh.Config, settings: ZenohSettings) -> zenoh.Session:
     try:
         return zenoh.open(config)
     except zenoh.ZError as error:
-        # Zenoh's message names the endpoint and the OS error, then the Rust source lines
         reason = re.sub(r"\s*at \S+\.rs:\d+\.?", "", str(error))
-        reason = reason.replace("[", "").replace("]", "").strip().rstrip(".")
-        hint = ""
-        if "already in use" in reason:
-            hint = ": another process listens on that port; choose another with --listen or [zenoh] listen"
-        raise NodeStartError(f"node {name}: Zenoh could not open its session (listen {', '.join(settings.listen)}"
-                             f"{'; connect ' + ', '.join(settings.connect) if settings.connect else ''}): "
-                             f"{reason}{hint}") from None
+        raise NodeStartError(name, settings, reason.replace("[", "").replace("]", "").strip().rstrip(".")) from None
 
 
 class NodesUnreachable(RuntimeError):

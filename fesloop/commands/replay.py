@@ -66,8 +66,7 @@ def parse_rate(text: str) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fesloop.nodes.bus import NodeBus, ZenohSettings
-    from fesloop.nodes.bus import free_port
+    from fesloop.nodes.bus import NodeBus, NodeStartError, ZenohSettings, free_port
     from fesloop.nodes.lifecycle import stop_on_signals
     from fesloop.nodes.replayer import NODE_NAME, Replayer, load_recording, normalise_prefix, plan_replay
     from fesloop.nodes.scheduling import prefer_short_waits
@@ -91,7 +90,6 @@ def run(args: argparse.Namespace) -> int:
     namespace = prefix + recording.namespace
     stop = stop_on_signals()
     say = _printer()
-    import zenoh
 
     # a publisher on the recorded timing: its Zenoh threads must get the CPU when they wake, or
     # their transmission queues overflow and drop (DROP congestion control)
@@ -118,9 +116,9 @@ def run(args: argparse.Namespace) -> int:
                 replayer.run()
             else:
                 replayer.stats.interrupted = True
-    except zenoh.ZError as error:  # an endpoint Zenoh cannot listen on or parse: the user's to fix
+    except NodeStartError as error:  # an endpoint Zenoh cannot listen on or parse: the user's to fix
         raise UserError(f"--listen {', '.join(listen)} / --connect {', '.join(connect) or '(none)'}: "
-                        f"Zenoh cannot open the session ({str(error).split(' at /')[0]})") from None
+                        f"Zenoh cannot open the session ({error.reason})") from None
     stats = replayer.stats
     summary = {
         "file": str(recording.path), "complete_file": recording.complete, "messages": stats.sent,
