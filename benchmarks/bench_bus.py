@@ -45,8 +45,7 @@ ECHO = textwrap.dedent("""
 
 def ping_pong(variant: str, round_trips: int) -> tuple[float, float]:
     """(CPU us, wall us) per round trip."""
-    from fesloop.nodes.bus import NodeBus, ZenohSettings
-    from fesloop.nodes.bus import free_port
+    from fesloop.nodes.bus import NodeBus, ZenohSettings, free_port
 
     port = free_port()
     reading = {"waits_on": "pong", "wake_period_s": WAKE_PERIOD_S} if variant == "waits_on" else {"subscribes": ("pong",)}

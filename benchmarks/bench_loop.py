@@ -68,8 +68,7 @@ def ping_pong(realtime_priority: int, count: int = 3000) -> dict:
     import numpy as np
     import zenoh
 
-    from fesloop.nodes.bus import ZenohSettings, zenoh_config
-    from fesloop.nodes.bus import free_port
+    from fesloop.nodes.bus import ZenohSettings, free_port, zenoh_config
     from fesloop.nodes.scheduling import schedule_loop
 
     schedule_loop(realtime_priority)  # as the nodes do; this process runs nothing else afterwards

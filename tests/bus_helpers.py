@@ -13,8 +13,7 @@ from contextlib import contextmanager
 
 import zenoh
 
-from fesloop.nodes.bus import ZenohSettings, zenoh_config
-from fesloop.nodes.bus import free_port
+from fesloop.nodes.bus import ZenohSettings, free_port, zenoh_config
 
 
 class Peer:
@@ -116,6 +115,19 @@ def stop_node(process: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 20
     except subprocess.TimeoutExpired:
         process.kill()
         return process.communicate()
+
+
+def read_until_ticking(session: subprocess.Popen) -> list[str]:
+    """The lines a running `fesloop run` printed up to its first progress line, which comes at
+    the plant's first diagnostics: the loop ticks. (Its endpoints are printed before the nodes
+    are up, and its recording exists while they still start.) Fails with what it printed if
+    the session ends first."""
+    lines = []
+    for line in session.stdout:
+        lines.append(line)
+        if " ticks, late " in line:
+            return lines
+    raise AssertionError(f"the session never ticked: {''.join(lines)}{session.communicate(timeout=60)}")
 
 
 def activation_payload(seq: int, tick: int, levels, controller: str = "test") -> bytes:

@@ -19,6 +19,7 @@ from fesloop.nodes.bus import free_ports
 from fesloop.nodes.config import DEFAULT_REALTIME_PRIORITY, load_session
 from fesloop.nodes.scheduling import realtime_permitted
 from fesloop.nodes.offline import run_offline
+from bus_helpers import read_until_ticking
 from session_configs import write_config
 
 
@@ -97,15 +98,8 @@ def test_sigterm_finishes_the_recording_and_prints_the_summary(tmp_path):
     config = write_config(tmp_path, "stopped", mode="realtime", duration_s=60.0)
     process = subprocess.Popen([sys.executable, "-m", "fesloop.cli", "run", str(config)], stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
-    # wait until the loop ticks: the launcher prints a progress line at the plant's first
-    # diagnostics. (A recording exists earlier, while the nodes still start: on a loaded CI
-    # machine that was two seconds before the first tick.)
-    before = []
-    for line in process.stdout:
-        before.append(line)
-        if " ticks, late " in line:
-            break
-    assert before and " ticks, late " in before[-1], "".join(before)
+    # not from when the recording exists: on a loaded CI machine that was two seconds before the first tick
+    before = read_until_ticking(process)
     time.sleep(1.5)
     process.send_signal(signal.SIGTERM)
     rest, stderr = process.communicate(timeout=60)

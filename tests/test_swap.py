@@ -11,6 +11,7 @@ import time
 import numpy as np
 
 from fesloop.analysis.recording import read_session
+from bus_helpers import read_until_ticking
 from session_configs import write_config
 
 MUSCLES = ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor")
@@ -26,16 +27,10 @@ def test_swap_is_bumpless_refusal_keeps_the_old_one_and_both_are_recorded(tmp_pa
     session = subprocess.Popen([sys.executable, "-m", "fesloop.cli", "run", str(config), "--json",
                                 str(tmp_path / "summary.json")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True)
-    endpoint = ticking = None
-    for line in session.stdout:
-        match = re.search(r"controller (tcp/[\d.]+:\d+)", line)
-        if match:
-            endpoint = match.group(1)
-        if " s of " in line:  # the first progress line: the loop ticks (the endpoints come before the nodes are up)
-            ticking = line
-            break
-    assert endpoint, "the launcher did not print the controller's endpoint"
-    assert ticking, f"the session never ticked: {session.communicate(timeout=60)}"
+    printed = "".join(read_until_ticking(session))
+    match = re.search(r"controller (tcp/[\d.]+:\d+)", printed)
+    assert match, f"the launcher did not print the controller's endpoint: {printed}"
+    endpoint = match.group(1)
     time.sleep(1.0)  # some ticks of the old controller, to compare the switch with
 
     def swap(path):
