@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     hip_rms = float(np.degrees(np.sqrt(np.mean((result.hip_angle - trial.hip_angle) ** 2))))
     knee_rms = float(np.degrees(np.sqrt(np.mean((result.knee_angle - trial.knee_angle) ** 2))))
     if args.out:
-        _write_angles(Path(args.out), result)
+        _write_angles(Path(args.out), trial, result)
     if args.plot:
         from fesloop.analysis.figures import plot_simulation
 
@@ -61,11 +61,15 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_angles(path: Path, result) -> None:
+def _write_angles(path: Path, trial, result) -> None:
+    """The simulated angles as a trial CSV (time, hip_angle, knee_angle), which `read_trial`,
+    `csv` and a spreadsheet all read; the trial's inputs stay in the trial file."""
+    from dataclasses import replace
+
+    from fesloop.leg import write_trial
+
+    simulated = replace(trial, time=result.time, hip_angle=result.hip_angle, knee_angle=result.knee_angle)
     try:
-        with path.open("w", encoding="utf-8") as handle:
-            handle.write("time,hip_angle,knee_angle\n")
-            for t, hip, knee in zip(result.time, result.hip_angle, result.knee_angle):
-                handle.write(f"{t!r},{hip!r},{knee!r}\n")
+        write_trial(simulated, path, inputs=False)
     except OSError as error:
         raise UserError(f"{path}: cannot write ({error.strerror})") from None
