@@ -28,6 +28,7 @@ from pathlib import Path
 from fesloop.msgs import DecodeError, Diagnostics, decode
 from fesloop.nodes.bus import NodeBus, ZenohSettings, free_ports
 from fesloop.nodes.config import SessionConfig, load_session
+from fesloop.nodes.endpoints import endpoint_arguments
 from fesloop.nodes.scheduling import realtime_permitted
 
 __all__ = ["NODE_NAMES", "Launch", "launch", "say"]
@@ -55,11 +56,9 @@ class Launch:
 
 
 def _node_command(name: str, config: SessionConfig, listen: str, connect: list[str]) -> list[str]:
-    command = [sys.executable, "-m", "fesloop.cli", "node", name, "--config", str(config.path), "--listen", listen,
-               "--no-gossip"]
-    for endpoint in connect:
-        command += ["--connect", endpoint]
-    return command
+    settings = ZenohSettings(listen=(listen,), connect=tuple(connect), gossip=False)
+    return [sys.executable, "-m", "fesloop.cli", "node", name, "--config", str(config.path),
+            *endpoint_arguments(settings)]
 
 
 def launch(config_path: str | Path, *, progress=say) -> Launch:

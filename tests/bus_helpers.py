@@ -14,6 +14,7 @@ from contextlib import contextmanager
 import zenoh
 
 from fesloop.nodes.bus import ZenohSettings, free_port, zenoh_config
+from fesloop.nodes.endpoints import endpoint_arguments
 
 
 class Peer:
@@ -82,10 +83,8 @@ def open_peer():
 
 
 def start_node(name: str, config, connect: list[str], listen: str | None = None) -> subprocess.Popen:
-    command = [sys.executable, "-m", "fesloop.cli", "node", name, "--config", str(config), "--no-gossip",
-               "--listen", listen or f"tcp/127.0.0.1:{free_port()}"]
-    for endpoint in connect:
-        command += ["--connect", endpoint]
+    settings = ZenohSettings(listen=(listen or f"tcp/127.0.0.1:{free_port()}",), connect=tuple(connect), gossip=False)
+    command = [sys.executable, "-m", "fesloop.cli", "node", name, "--config", str(config), *endpoint_arguments(settings)]
     return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

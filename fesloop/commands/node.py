@@ -11,32 +11,23 @@ import argparse
 import dataclasses
 import sys
 
+from fesloop.nodes.endpoints import add_endpoint_arguments, endpoint_settings
+
 NODES = ("plant", "controller", "stimulator", "recorder")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("name", choices=NODES, help="which node to run")
     parser.add_argument("--config", required=True, help="session config (TOML)")
-    parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                        help="Zenoh endpoint to connect to (repeatable); overrides [zenoh] connect")
-    parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                        help="Zenoh endpoint to listen on (repeatable); overrides [zenoh] listen")
-    parser.add_argument("--no-gossip", action="store_true",
-                        help="connect only to the --connect endpoints (the launcher's full mesh)")
+    add_endpoint_arguments(parser, listen="Zenoh endpoint to listen on, in place of [zenoh] listen",
+                           connect="Zenoh endpoint to connect to, in place of [zenoh] connect", gossip_flag=True)
 
 
 def run(args: argparse.Namespace) -> int:
     from fesloop.nodes.config import load_session
 
     config = load_session(args.config)
-    zenoh_settings = config.zenoh
-    if args.connect is not None:
-        zenoh_settings = dataclasses.replace(zenoh_settings, connect=tuple(args.connect))
-    if args.listen is not None:
-        zenoh_settings = dataclasses.replace(zenoh_settings, listen=tuple(args.listen))
-    if args.no_gossip:
-        zenoh_settings = dataclasses.replace(zenoh_settings, gossip=False)
-    config = dataclasses.replace(config, zenoh=zenoh_settings)
+    config = dataclasses.replace(config, zenoh=endpoint_settings(args, config.zenoh))
     if args.name == "plant":
         from fesloop.nodes.plant import run_plant as run_node
     elif args.name == "controller":

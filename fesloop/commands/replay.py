@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 
 from fesloop.errors import UserError
+from fesloop.nodes.endpoints import add_endpoint_arguments, endpoint_settings
 
 __all__ = ["add_arguments", "run", "parse_rate"]
 
@@ -41,10 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="only these topics, relative to the session's namespace (e.g. joint_state,stim)")
     parser.add_argument("--prefix", default="replay/",
                         help="key prefix put before each recorded topic (default 'replay/'; '' for the live keys)")
-    parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                        help="Zenoh endpoint to listen on (repeatable; default: a free loopback port, printed)")
-    parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                        help="Zenoh endpoint to connect to (repeatable)")
+    add_endpoint_arguments(parser, listen="Zenoh endpoint to listen on (default: a free loopback port, printed)")
     parser.add_argument("--wait-for", action="append", default=[], metavar="NODE",
                         help="wait for this node's liveliness (in the replay namespace) before sending (repeatable)")
     parser.add_argument("--wait-timeout", type=float, default=60.0, metavar="S",
@@ -82,11 +80,8 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"--topics {args.topics!r}: expected topic names separated by commas")
     recording = load_recording(args.file)
     plan = plan_replay(recording, topics=topics, start_s=args.start, end_s=args.end)
-    listen = tuple(args.listen) if args.listen else (f"tcp/127.0.0.1:{free_port()}",)
-    connect = tuple(args.connect or ())
-    for endpoint in listen + connect:
-        if "/" not in endpoint:
-            raise UserError(f"{endpoint!r}: not a Zenoh endpoint (expected e.g. tcp/127.0.0.1:7447)")
+    settings = endpoint_settings(args, ZenohSettings(listen=(f"tcp/127.0.0.1:{free_port()}",)))
+    listen, connect = settings.listen, settings.connect
     namespace = prefix + recording.namespace
     stop = stop_on_signals()
     say = _printer()
@@ -96,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     prefer_short_waits()
 
     try:
-        with NodeBus(NODE_NAME, ZenohSettings(listen=listen, connect=connect), namespace=namespace) as bus:
+        with NodeBus(NODE_NAME, settings, namespace=namespace) as bus:
             say(f"replay: listening on {', '.join(listen)}"
                 + (f"; connecting to {', '.join(connect)}" if connect else ""))
             if args.wait_for:

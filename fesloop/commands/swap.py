@@ -12,11 +12,13 @@ import argparse
 import json
 import sys
 
+from fesloop.nodes.endpoints import add_endpoint_arguments, endpoint_settings
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("controller", help="TOML file with a [controller] table")
-    parser.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
-                        help="the controller host's Zenoh endpoint, e.g. tcp/127.0.0.1:7447")
+    add_endpoint_arguments(parser, listen=None, connect="the controller host's Zenoh endpoint, e.g. tcp/127.0.0.1:7447",
+                           connect_required=True)
     parser.add_argument("--namespace", default="leg", help="the session's topic prefix (default: leg)")
     parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the answer")
 
@@ -32,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     table = data.get("controller", data)
     if not isinstance(table, dict) or "type" not in table:
         raise UserError(f"{args.controller}: expected a [controller] table with a type")
-    settings = ZenohSettings(listen=(), connect=tuple(args.connect), gossip=False)
+    settings = endpoint_settings(args, ZenohSettings(listen=(), gossip=False))
     with NodeBus("swap-client", settings, namespace=args.namespace) as bus:
         if bus.wait_for_nodes(["controller"], args.timeout):
             raise UserError(f"no controller host reachable at {', '.join(args.connect)} within {args.timeout:g} s")
