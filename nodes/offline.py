@@ -1,10 +1,9 @@
 """The session's closed loop in one process, without the bus: the reference for lockstep.
 
-`run_offline(config)` runs the same parts as the nodes — the plant (`Plant`), the controller
-host's controller and reference, the stimulator's `StimulatorCore` — in the same order and
-with the same one-tick zero-order hold: state k is measured, the controller answers it at
-t_k = k / rate_hz, the stimulator limits the answer, and the plant holds it over
-[t_k, t_k+1). A lockstep session over Zenoh must record exactly these joint states.
+`run_offline(config)` composes the three steps the nodes host (`fesloop.nodes.steps`) in the
+order of one lockstep tick: the plant's joint state k, the controller's answer at
+t_k = k / rate_hz, the stimulator's delivery of it, which the plant holds over [t_k, t_k+1).
+A lockstep session runs exactly these calls, one per node, so it records these joint states.
 """
 
 from __future__ import annotations
@@ -13,10 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fesloop.controllers.base import JointSample
-from fesloop.controllers.reference import attach_trajectory
-from fesloop.nodes.config import SessionConfig, build_controller, build_stimulator
-from fesloop.nodes.plant_model import Plant
+from fesloop.leg.layout import MUSCLES
+from fesloop.nodes.config import SessionConfig
+from fesloop.nodes.steps import ControllerStep, PlantStep, StimulatorStep
 
 __all__ = ["OfflineResult", "run_offline"]
 
@@ -35,32 +33,22 @@ class OfflineResult:
 
 def run_offline(config: SessionConfig, ticks: int | None = None) -> OfflineResult:
     ticks = config.ticks if ticks is None else ticks
-    settings = config.plant
-    plant = Plant(config.plant_subject(), hip_angle=settings.initial_hip_angle,
-                  knee_angle=settings.initial_knee_angle, period_s=config.period_s,
-                  max_step_s=settings.max_step_s, noise_deg=settings.noise_deg,
-                  quantisation_deg=settings.quantisation_deg, seed=settings.seed)
-    controller = build_controller(config)
-    reference = config.reference()
-    attach_trajectory(controller, reference)        # for controllers that look ahead (feedforward)
-    stimulator = build_stimulator(config)
-    stimulator.arm()
+    plant, controller, stimulator = PlantStep(config), ControllerStep(config), StimulatorStep(config)
+    stimulator.activate()
     dt = config.period_s
     measured = np.zeros((ticks + 1, 4))
     references = np.zeros((ticks + 1, 2))
     commanded = np.zeros((ticks + 1, 4))
     delivered = np.zeros((ticks + 1, 4))
+    state = plant.start()
     for tick in range(ticks + 1):
-        sample: JointSample = plant.measure()
-        measured[tick] = (sample.hip_angle, sample.knee_angle, sample.hip_velocity, sample.knee_velocity)
-        t = tick * dt
-        target = reference.sample(t)
-        references[tick] = (target.hip_angle, target.knee_angle)
-        levels = controller.update(t, sample, target, dt)
-        commanded[tick] = levels
-        output = stimulator.apply(list(levels), t)
-        delivered[tick] = [channel.level for channel in output.channels]
+        activation, reference = controller.update(state)
+        stimulation, _ = stimulator.update(activation, tick * dt)
+        measured[tick] = (state.hip.angle, state.knee.angle, state.hip.velocity, state.knee.velocity)
+        references[tick] = (reference.hip.angle, reference.knee.angle)
+        commanded[tick] = [getattr(activation, muscle) for muscle in MUSCLES]
+        delivered[tick] = [getattr(stimulation, muscle).level for muscle in MUSCLES]
         if tick < ticks:
-            plant.advance(delivered[tick])
+            state = plant.update(stimulation)
     return OfflineResult(time=np.arange(ticks + 1) * dt, measured=measured, reference=references,
                          commanded=commanded, delivered=delivered)

@@ -1,12 +1,13 @@
 """The plant-simulator node: the leg that owns the session's clock.
 
-Reads ``stim``; publishes ``joint_state`` every tick and ``diagnostics`` at 1 Hz and at the end.
-Tick k is the state at t_k = k / rate_hz; the stimulation answering tick k is held over
-[t_k, t_k+1) (zero-order hold), so both clock modes integrate the same loop:
+Hosts a `PlantStep`. Reads ``stim``; publishes ``joint_state`` every tick and ``diagnostics`` at
+1 Hz and at the end. Tick k is the state at t_k = k / rate_hz; the stimulation answering tick k
+is held over [t_k, t_k+1) (zero-order hold), so both clock modes integrate the same loop:
 
 - ``lockstep``: after publishing tick k the plant waits for the stimulation answering k (up to
   stim_timeout_ms; a timeout is a *missed* answer and the last stimulation is held), then
-  integrates. Deterministic; equal to `fesloop.nodes.offline.run_offline`.
+  integrates. Deterministic; equal to `fesloop.nodes.offline.run_offline`, which calls the same
+  step.
 - ``realtime``: a fixed-rate loop on the wall clock. At the deadline of tick k+1 it integrates
   [t_k, t_k+1) with the latest stimulation received; if the answer to k is not there yet it is
   *late* (counted, never waited for). An answer that never arrives at all is *missed*.
@@ -22,39 +23,31 @@ import time
 
 import numpy as np
 
-from fesloop.leg.layout import MUSCLES
-from fesloop.msgs.codec import DecodeError, decode, encode
-from fesloop.msgs.types import Diagnostics, Joint, JointState, Stimulation
-from fesloop.nodes.bus import NodeBus
+from fesloop.msgs.codec import DecodeError, decode
+from fesloop.msgs.types import Diagnostics, JointState, Stimulation
 from fesloop.nodes.config import SessionConfig
-from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
-from fesloop.nodes.plant_model import Plant
-from fesloop.nodes.scheduling import schedule_loop
+from fesloop.nodes.node import LoopNode, run_node
 from fesloop.nodes.stats import percentiles_us, period_stats
+from fesloop.nodes.steps import PlantStep
 
 __all__ = ["run_plant", "PlantNode"]
 
 SPIN_S = 0.0004  # the last 0.4 ms before a realtime deadline is spun, not slept (sleep overshoots)
 
 
-def stimulation_levels(stim: Stimulation) -> np.ndarray:
-    return np.array([getattr(stim, muscle).level for muscle in MUSCLES])
+class PlantNode(LoopNode):
+    """The plant's loop. Counters are public for the tests and the summary."""
 
+    name = "plant"
 
-class PlantNode:
-    """The plant's loop, given an open bus. Counters are public for the tests and the summary."""
-
-    def __init__(self, config: SessionConfig, bus: NodeBus, stop, realtime_priority: int = 0):
-        self.config = config
-        self.bus = bus
-        self.stop = stop
-        settings = config.plant
-        self.plant = Plant(config.plant_subject(), hip_angle=settings.initial_hip_angle,
-                           knee_angle=settings.initial_knee_angle, period_s=config.period_s,
-                           max_step_s=settings.max_step_s, noise_deg=settings.noise_deg,
-                           quantisation_deg=settings.quantisation_deg, seed=settings.seed)
-        self.levels = np.zeros(len(MUSCLES))
-        self.seq = {"joint_state": 0, "diagnostics": 0}
+    def __init__(self, config: SessionConfig, stop, realtime_priority: int = 0):
+        super().__init__(config, stop, realtime_priority)
+        self.lockstep = config.mode == "lockstep"
+        # lockstep: the loop waits on stim straight from Zenoh (the throughput case; its timeout may
+        # end a wake period late); realtime keeps the inbox's exact timed waits for its deadlines
+        self.answers = "stim" if self.lockstep else None
+        self.wake_period_s = min(0.02, config.plant.stim_timeout_ms / 4e3)
+        self.step = PlantStep(config)
         self.ticks_published = 0
         self.late = 0
         self.missed = 0
@@ -64,27 +57,20 @@ class PlantNode:
         self.latencies_ns: list[int] = []
         self.period_ns: list[int] = []
         self.deviation_ns: list[int] = []
-        self._last_diagnostics = time.monotonic()
         self._interval_start = (0, 0, 0)  # where this interval's latencies, deviations and periods begin
-        self.realtime_priority = realtime_priority  # SCHED_FIFO priority it runs at (0: normal), for diagnostics
+        self.period_ns_target = int(round(1e9 / config.rate_hz))
 
     # --- messages ---------------------------------------------------------------------------
-    def publish_state(self, tick: int) -> None:
-        sample = self.plant.measure()
-        message = JointState(seq=self.seq["joint_state"], stamp_ns=time.time_ns(), tick=tick,
-                             hip=Joint(angle=sample.hip_angle, velocity=sample.hip_velocity),
-                             knee=Joint(angle=sample.knee_angle, velocity=sample.knee_velocity))
-        payload = encode(message)
+    def publish_state(self, state: JointState) -> None:
+        self.publish(state)
         now = time.monotonic_ns()
-        self.bus.put("joint_state", payload)
-        self.seq["joint_state"] += 1
         if self.sent_ns:
             self.period_ns.append(now - self.sent_ns[-1])
         self.sent_ns.append(now)
         self.ticks_published += 1
 
     def take(self, inbound) -> Stimulation | None:
-        """Decode a received stimulation, keep its levels, record its latency."""
+        """Decode a received stimulation, hold its levels, record its latency."""
         if inbound.topic != "stim":
             return None
         try:
@@ -95,14 +81,10 @@ class PlantNode:
         if 0 <= stim.tick < len(self.sent_ns) and stim.tick not in self.answered:
             self.answered.add(stim.tick)
             self.latencies_ns.append(inbound.receive_monotonic_ns - self.sent_ns[stim.tick])
-        self.levels = stimulation_levels(stim)
+        self.step.hold(stim)
         return stim
 
-    def publish_diagnostics(self, final: bool = False) -> None:
-        now = time.monotonic()
-        if not final and now - self._last_diagnostics < 1.0:
-            return
-        self._last_diagnostics = now
+    def diagnostics(self, final: bool = False) -> Diagnostics:
         counters = {"ticks": self.ticks_published, "answered": len(self.answered), "final": int(final),
                     "realtime_priority": self.realtime_priority}
         # the 1 Hz messages describe the last interval, the final one the whole session: over the
@@ -115,49 +97,55 @@ class PlantNode:
         if deviations:
             counters["period_deviation_p99_us"] = int(round(np.percentile(np.abs(deviations), 99) / 1e3))
             counters["period_deviation_max_us"] = int(round(np.max(np.abs(deviations)) / 1e3))
-        message = Diagnostics(seq=self.seq["diagnostics"], stamp_ns=time.time_ns(), node="plant",
-                              period=period_stats(periods), late=self.late, missed=self.missed,
-                              rejected=self.rejected, counters=counters)
-        self.bus.put("diagnostics", encode(message))
-        self.seq["diagnostics"] += 1
+        return Diagnostics(seq=0, stamp_ns=0, node="plant", period=period_stats(periods), late=self.late,
+                           missed=self.missed, rejected=self.rejected, counters=counters)
 
-    # --- the two clock modes ----------------------------------------------------------------
-    def run_lockstep(self) -> None:
-        timeout_s = self.config.plant.stim_timeout_ms / 1e3
-        ticks = self.config.ticks
-        for tick in range(ticks + 1):
-            self.publish_state(tick)
-            if tick == ticks or self.stop.is_set():
-                break
-            deadline = time.monotonic() + timeout_s
+    # --- lifecycle: tick 0 on activation, one tick an update ----------------------------------
+    def activate(self, bus) -> None:
+        super().activate(bus)
+        self.started_unix = time.time()  # printed: benchmarks read the nodes' CPU over the loop's span
+        self.started = time.perf_counter()
+        if self.lockstep:
+            self.publish_state(self.step.start())
+        else:
+            self.start_ns = time.monotonic_ns() + 10_000_000
+            self._wait_until(self.start_ns)
+            self.deviation_ns.append(time.monotonic_ns() - self.start_ns)
+            self.publish_state(self.step.start())
+
+    def update(self) -> bool:
+        tick = self.step.tick
+        if tick == self.config.ticks:
+            return False
+        if self.lockstep:
+            deadline = time.monotonic() + self.config.plant.stim_timeout_ms / 1e3
             while tick not in self.answered:
                 inbound = self.bus.receive(deadline - time.monotonic())
                 if inbound is None:
                     self.missed += 1
                     break
                 self.take(inbound)
-            self.plant.advance(self.levels)
-            self.publish_diagnostics()
+            self.publish_state(self.step.update(None))  # the levels held are the answer's
+            return True
+        target_ns = self.start_ns + (tick + 1) * self.period_ns_target
+        self._wait_until(target_ns)
+        if tick not in self.answered:
+            self.late += 1
+        state = self.step.update(None)
+        self.deviation_ns.append(time.monotonic_ns() - target_ns)
+        self.publish_state(state)
+        return True
 
-    def run_realtime(self) -> None:
-        period_ns = int(round(1e9 / self.config.rate_hz))
-        ticks = self.config.ticks
-        start_ns = time.monotonic_ns() + 10_000_000
-        for tick in range(ticks + 1):
-            target_ns = start_ns + tick * period_ns
-            self._wait_until(target_ns)
-            if tick > 0:
-                if tick - 1 not in self.answered:
-                    self.late += 1
-                self.plant.advance(self.levels)
-            self.deviation_ns.append(time.monotonic_ns() - target_ns)
-            self.publish_state(tick)
-            self.publish_diagnostics()
-            if self.stop.is_set():
-                break
-        # answers to the last ticks may still be on their way: give them one period to count
-        self._wait_until(time.monotonic_ns() + 2 * period_ns)
-        self.missed = sum(1 for tick in range(self.ticks_published - 1) if tick not in self.answered)
+    def deactivate(self) -> None:
+        self.elapsed_s = time.perf_counter() - self.started
+        if not self.lockstep:
+            # answers to the last ticks may still be on their way: give them one period to count
+            self._wait_until(time.monotonic_ns() + 2 * self.period_ns_target)
+            self.missed = sum(1 for tick in range(self.ticks_published - 1) if tick not in self.answered)
+
+    def summary(self) -> str:
+        return (f"plant: {self.ticks_published} ticks in {self.elapsed_s:.3f} s from unix {self.started_unix:.3f}, "
+                f"late {self.late}, missed {self.missed}, rejected {self.rejected}")
 
     def _wait_until(self, target_ns: int) -> None:
         while True:
@@ -176,26 +164,4 @@ class PlantNode:
 
 
 def run_plant(config: SessionConfig) -> int:
-    stop = stop_on_signals()
-    realtime_priority = schedule_loop(config.realtime_priority)  # before the Zenoh session: its threads inherit it
-    # lockstep: the loop waits on stim straight from Zenoh (the throughput case; its timeout may end
-    # a wake period late); realtime keeps the inbox's exact timed waits for its deadlines
-    lockstep = config.mode == "lockstep"
-    with NodeBus("plant", config.zenoh, namespace=config.namespace, publishes=("joint_state", "diagnostics"),
-                 subscribes=() if lockstep else ("stim",), waits_on="stim" if lockstep else None,
-                 wake_period_s=min(0.02, config.plant.stim_timeout_ms / 4e3), wait_for=config.peers_of("plant"),
-                 wait_timeout_s=config.plant.start_timeout_s) as bus:
-        node = PlantNode(config, bus, stop, realtime_priority)
-        freeze_startup_heap()
-        started_unix = time.time()  # printed: benchmarks read the nodes' CPU over the loop's span
-        started = time.perf_counter()
-        if config.mode == "lockstep":
-            node.run_lockstep()
-        else:
-            node.run_realtime()
-        elapsed_s = time.perf_counter() - started
-        node.publish_diagnostics(final=True)
-        time.sleep(0.05)  # express publications leave at once; give the transport a moment
-    print(f"plant: {node.ticks_published} ticks in {elapsed_s:.3f} s from unix {started_unix:.3f}, late {node.late}, "
-          f"missed {node.missed}, rejected {node.rejected}")
-    return 0
+    return run_node(PlantNode, config)

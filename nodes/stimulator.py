@@ -1,12 +1,13 @@
 """The stimulator-interface node: the last line of defence before a muscle.
 
-Reads ``activation`` and ``estop``; publishes ``stim`` (what it delivered, per channel),
-``stimulator/status`` (on every change and at 1 Hz) and ``diagnostics``. All safety logic is
-in `fesloop.nodes.stimulation.StimulatorCore` (calibration, limits, watchdog, e-stop latch);
-this node only moves messages. A message that fails to decode is handed to the core as a
-malformed command, which answers with zero output on every channel. The node arms the core
-when it starts; ``estop`` with reset = true clears the latch and re-arms (the operator who
-resets means to go on). On the way out (SIGTERM, SIGINT, or any error) it publishes zero.
+Hosts a `StimulatorStep` (`fesloop.nodes.steps`). Reads ``activation`` and ``estop``; publishes
+``stim`` (what it delivered, per channel), ``stimulator/status`` (on every change and at 1 Hz)
+and ``diagnostics``. All safety logic is in `fesloop.nodes.stimulation.StimulatorCore`
+(calibration, limits, watchdog, e-stop latch); this node only moves messages and keeps the
+watchdog's clock. A message that fails to decode is handed to the core as a malformed command,
+which answers with zero output on every channel. The node arms the core when it starts;
+``estop`` with reset = true clears the latch and re-arms (the operator who resets means to go
+on). On the way out (SIGTERM, SIGINT, or any error) it publishes zero.
 
 The watchdog's clock: in ``realtime`` the wall clock (monotonic), as on a person. In
 ``lockstep`` the session's own time, tick / rate_hz of the newest joint state: a lockstep
@@ -31,24 +32,31 @@ from __future__ import annotations
 
 import time
 
-from fesloop.leg.layout import MUSCLES
-from fesloop.msgs.codec import DecodeError, decode, encode
-from fesloop.msgs.types import Activation, Channel, Diagnostics, EStop, JointState, Stimulation, StimulatorStatus
-from fesloop.nodes.bus import NodeBus
-from fesloop.nodes.config import SessionConfig, build_stimulator
-from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
-from fesloop.nodes.scheduling import schedule_loop
+from fesloop.msgs.codec import DecodeError, decode
+from fesloop.msgs.types import Activation, Diagnostics, EStop, JointState
+from fesloop.nodes.config import SessionConfig
+from fesloop.nodes.node import LoopNode, run_node
 from fesloop.nodes.stats import period_stats
-from fesloop.nodes.stimulation import ZERO
+from fesloop.nodes.steps import MALFORMED, StimulatorStep
 
 __all__ = ["run_stimulator", "StimulatorNode"]
 
+STATUS_PERIOD_S = 1.0  # the status is published on every change and at least this often (wall clock)
 
-class StimulatorNode:
-    """Message handling around a StimulatorCore; `publish` is the bus's put."""
 
-    def __init__(self, config: SessionConfig, publish):
+class StimulatorNode(LoopNode):
+    """Message handling and the watchdog's clock around a StimulatorStep."""
+
+    name = "stimulator"
+    on_demand = ("joint_state",)  # lockstep: the clock, consulted while activations are overdue
+
+    def __init__(self, config: SessionConfig, stop, realtime_priority: int = 0):
+        super().__init__(config, stop, realtime_priority)
         self.session_clock = config.mode == "lockstep"
+        # lockstep: the loop waits on activations straight from Zenoh (the throughput case);
+        # realtime keeps the inbox's exact timed waits for the wall-clock watchdog
+        self.answers = "activation" if self.session_clock else None
+        self.timer_s = self.wake_period_s = min(config.period_s, 0.005)
         self.period_s = config.period_s
         self.session_tick = 0  # lockstep: the newest tick known, from activations or joint states
         # lockstep: wall time without an activation that moved the clock after which the clock is
@@ -56,15 +64,14 @@ class StimulatorNode:
         self.overdue_s = config.plant.stim_timeout_ms / 2e3
         self.last_clock_wall_s = time.monotonic()
         self.clock_in_doubt = False
-        self.core = build_stimulator(config)
-        self.core.arm()
-        self.publish = publish
-        self.seq = {"stim": 0, "stimulator/status": 0, "diagnostics": 0}
-        self.last_tick = 0
+        self.step = StimulatorStep(config)
+        self.step.activate()
         self.rejected = 0
-        self._last_status = None
-        self._last_status_time = 0.0
+        self.periods: list[int] = []
+        self._last_activation_ns = None
+        self._last_status_s = 0.0
 
+    # --- the watchdog's clock ---------------------------------------------------------------
     def now(self) -> float:
         """The watchdog's clock, s (see the module docstring)."""
         return self.session_tick * self.period_s if self.session_clock else time.monotonic()
@@ -94,19 +101,18 @@ class StimulatorNode:
         else:
             self.clock_in_doubt = True
 
+    # --- messages ---------------------------------------------------------------------------
     def on_activation(self, payload: bytes, now_s: float) -> None:
         try:
             activation = decode(Activation, payload)
         except DecodeError:
             self.rejected += 1
-            delivered = self.core.apply(None, now_s)  # malformed: the core answers with zero output
+            activation = MALFORMED  # the core answers with zero output
         else:
-            self.last_tick = activation.tick
             if self.session_clock:  # it answers the newest joint state: its tick is the session's
                 self._clock_from(activation)
                 now_s = self.now()
-            delivered = self.core.apply([getattr(activation, m) for m in MUSCLES], now_s)
-        self.send(delivered)
+        self.send(*self.step.update(activation, now_s))
 
     def on_estop(self, payload: bytes, now_s: float) -> None:
         try:
@@ -114,100 +120,57 @@ class StimulatorNode:
         except DecodeError:
             self.rejected += 1
             return
-        if estop.reset:
-            self.core.reset()
-            self.core.arm()
-        else:
-            self.core.estop(f"{estop.source}: {estop.reason}")
-        self.send(ZERO)
-        self.send_status(force=True)
+        self.send(*self.step.update(estop, now_s))
 
     def on_timer(self, now_s: float) -> None:
-        trips = self.core.counters["watchdog_trips"]
-        delivered = self.core.tick(now_s)
-        if self.core.counters["watchdog_trips"] != trips:  # it tripped: the output just went to zero
-            self.send(delivered)
-            self.send_status(force=True)
-        else:
-            self.send_status()
+        stimulation, status = self.step.update(None, now_s)
+        if status is None and time.monotonic() - self._last_status_s >= STATUS_PERIOD_S:
+            status = self.step.status(force=True)
+        self.send(stimulation, status)
 
-    def send(self, delivered) -> None:
-        channels = {muscle: Channel(level=float(c.level), pulse_width_us=float(c.pulse_width_us),
-                                    current_ma=float(c.current_ma), frequency_hz=float(c.frequency_hz))
-                    for muscle, c in zip(MUSCLES, delivered.channels)}
-        message = Stimulation(seq=self.seq["stim"], stamp_ns=time.time_ns(), tick=self.last_tick,
-                              limited=bool(delivered.limited), **channels)
-        self.publish("stim", encode(message))
-        self.seq["stim"] += 1
+    def send(self, stimulation, status=None) -> None:
+        if stimulation is not None:
+            self.publish(stimulation)
+        if status is not None:
+            self.publish(status)
+            self._last_status_s = time.monotonic()
 
-    def send_status(self, force: bool = False) -> None:
-        """Publish the status if it changed, or once a second (wall clock), or if forced."""
-        status = self.core.status()
-        snapshot = (status.state, tuple(status.faults))
-        now = time.monotonic()
-        if not force and snapshot == self._last_status and now - self._last_status_time < 1.0:
-            return
-        self._last_status, self._last_status_time = snapshot, now
-        message = StimulatorStatus(seq=self.seq["stimulator/status"], stamp_ns=time.time_ns(), state=status.state,
-                                   faults=tuple(status.faults), counters=dict(status.counters))
-        self.publish("stimulator/status", encode(message))
-        self.seq["stimulator/status"] += 1
+    # --- lifecycle --------------------------------------------------------------------------
+    def activate(self, bus) -> None:
+        super().activate(bus)
+        self.send(None, self.step.status(force=True))
+
+    def update(self) -> bool:
+        bus = self.bus
+        inbound = bus.receive(self.timer_s)
+        if self.session_clock:
+            if self.needs_joint_states():
+                bus.consult("joint_state")
+                if (state := bus.latest("joint_state")) is not None:
+                    self.on_joint_state(state)
+            else:
+                bus.stop_consulting("joint_state")
+        now_s = self.now()
+        if inbound is not None and inbound.topic == "activation":
+            self.on_activation(inbound.payload, now_s)
+            if self._last_activation_ns is not None:
+                self.periods.append(inbound.receive_monotonic_ns - self._last_activation_ns)
+            self._last_activation_ns = inbound.receive_monotonic_ns
+        elif inbound is not None and inbound.topic == "estop":
+            self.on_estop(inbound.payload, now_s)
+        self.on_timer(now_s)
+        return True
+
+    def deactivate(self) -> None:
+        self.send(self.step.deactivate(), self.step.status(force=True))
+
+    def diagnostics(self, final: bool = False) -> Diagnostics:
+        periods, self.periods = self.periods, []
+        counters = {k: int(v) for k, v in self.step.core.status().counters.items()}
+        counters["realtime_priority"] = self.realtime_priority
+        return Diagnostics(seq=0, stamp_ns=0, node="stimulator", period=period_stats(periods), late=0, missed=0,
+                           rejected=self.rejected, counters=counters)
 
 
 def run_stimulator(config: SessionConfig) -> int:
-    stop = stop_on_signals()
-    realtime_priority = schedule_loop(config.realtime_priority)  # before the Zenoh session: its threads inherit it
-    timer_s = min(config.period_s, 0.005)
-    periods: list[int] = []
-    last_report = time.monotonic()
-    # before our liveliness token tells the plant to start: a full collection takes 20-60 ms
-    freeze_startup_heap()
-    # lockstep: the loop waits on activations straight from Zenoh (the throughput case); realtime
-    # keeps the inbox's exact timed waits for the wall-clock watchdog
-    lockstep = config.mode == "lockstep"
-    with NodeBus("stimulator", config.zenoh, namespace=config.namespace,
-                 publishes=("stim", "stimulator/status", "diagnostics"),
-                 subscribes=("estop",) if lockstep else ("activation", "estop"),
-                 waits_on="activation" if lockstep else None, wake_period_s=timer_s,
-                 wait_for=config.peers_of("stimulator"), wait_timeout_s=config.plant.start_timeout_s) as bus:
-        node = StimulatorNode(config, bus.put)
-        try:
-            node.send_status(force=True)
-            last_activation_ns = None
-            while not stop.is_set():
-                inbound = bus.receive(timer_s)
-                if node.session_clock:
-                    if node.needs_joint_states():
-                        bus.consult("joint_state")
-                        if (state := bus.latest("joint_state")) is not None:
-                            node.on_joint_state(state)
-                    else:
-                        bus.stop_consulting("joint_state")
-                now_s = node.now()
-                if inbound is not None and inbound.topic == "activation":
-                    node.on_activation(inbound.payload, now_s)
-                    if last_activation_ns is not None:
-                        periods.append(inbound.receive_monotonic_ns - last_activation_ns)
-                    last_activation_ns = inbound.receive_monotonic_ns
-                elif inbound is not None and inbound.topic == "estop":
-                    node.on_estop(inbound.payload, now_s)
-                node.on_timer(now_s)
-                if time.monotonic() - last_report >= 1.0:
-                    last_report = time.monotonic()
-                    _publish_diagnostics(bus, node, periods, realtime_priority)
-                    periods = []
-        finally:
-            node.send(node.core.disarm())
-            node.send_status(force=True)
-            _publish_diagnostics(bus, node, periods, realtime_priority)
-            time.sleep(0.05)
-    return 0
-
-
-def _publish_diagnostics(bus: NodeBus, node: StimulatorNode, periods, realtime_priority: int) -> None:
-    counters = {k: int(v) for k, v in node.core.status().counters.items()}
-    counters["realtime_priority"] = realtime_priority
-    message = Diagnostics(seq=node.seq["diagnostics"], stamp_ns=time.time_ns(), node="stimulator",
-                          period=period_stats(periods), late=0, missed=0, rejected=node.rejected, counters=counters)
-    bus.put("diagnostics", encode(message))
-    node.seq["diagnostics"] += 1
+    return run_node(StimulatorNode, config)

@@ -1,0 +1,212 @@
+"""The tick, as three pure steps: what the plant, the controller host and the stimulator compute.
+
+No bus, no clock, no process here. Each step takes the message it answers and returns the
+messages it would publish (`fesloop.msgs` types), so a node and the offline loop run the very
+same code: a node (`fesloop.nodes.node`) hosts one step and moves its messages over Zenoh,
+setting `seq` and `stamp_ns` as it publishes (a step leaves both 0); `run_offline` calls the
+three in a row. One tick k (t_k = k / rate_hz)::
+
+    PlantStep.update(stimulation k-1) -> joint_state k         (PlantStep.start() -> joint_state 0)
+    ControllerStep.update(joint_state k) -> activation k, reference k
+    StimulatorStep.update(activation k, t_k) -> stimulation k, status (when it changed)
+
+The plant holds stimulation k over [t_k, t_k+1) (zero-order hold) and then measures k+1.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from fesloop.controllers.base import JointSample
+from fesloop.controllers.reference import attach_trajectory
+from fesloop.errors import UserError
+from fesloop.leg.layout import MUSCLES
+from fesloop.msgs.types import (Activation, Channel, ControllerSwap, EStop, Joint, JointReference, JointState,
+                                Reference, Stimulation, StimulatorStatus)
+from fesloop.nodes.config import SessionConfig, build_controller, build_stimulator
+from fesloop.nodes.plant_model import Plant
+
+__all__ = ["PlantStep", "ControllerStep", "StimulatorStep", "MALFORMED"]
+
+MALFORMED = object()
+"""What the stimulator is handed for a command that failed to decode: it answers with zero."""
+
+
+class PlantStep:
+    """The leg and its goniometer (`Plant`): stimulation in, the next joint state out."""
+
+    def __init__(self, config: SessionConfig):
+        settings = config.plant
+        self.plant = Plant(config.plant_subject(), hip_angle=settings.initial_hip_angle,
+                           knee_angle=settings.initial_knee_angle, period_s=config.period_s,
+                           max_step_s=settings.max_step_s, noise_deg=settings.noise_deg,
+                           quantisation_deg=settings.quantisation_deg, seed=settings.seed)
+        self.tick = 0
+        self.levels = np.zeros(len(MUSCLES))  # held stimulation levels, MUSCLES order, [0, 1]
+
+    def start(self) -> JointState:
+        """Tick 0's joint state."""
+        return self._measure()
+
+    def hold(self, stimulation: Stimulation) -> None:
+        """Hold `stimulation`'s levels from the next `update` on."""
+        self.levels = np.array([getattr(stimulation, muscle).level for muscle in MUSCLES])
+
+    def update(self, stimulation: Stimulation | None) -> JointState:
+        """Hold `stimulation` (None: the last one held, an answer missed) over one period and
+        return the joint state of the next tick."""
+        if stimulation is not None:
+            self.hold(stimulation)
+        self.plant.advance(self.levels)
+        self.tick += 1
+        return self._measure()
+
+    def _measure(self) -> JointState:
+        sample = self.plant.measure()
+        return JointState(seq=0, stamp_ns=0, tick=self.tick,
+                          hip=Joint(angle=sample.hip_angle, velocity=sample.hip_velocity),
+                          knee=Joint(angle=sample.knee_angle, velocity=sample.knee_velocity))
+
+
+def _finite_terms(terms: dict) -> dict[str, float]:
+    return {str(k): float(v) for k, v in terms.items() if isinstance(v, (int, float)) and abs(float(v)) < 1e300}
+
+
+class ControllerStep:
+    """The session's controller and reference: a joint state in, its activation and reference out.
+
+    Time for the controller is the tick's model time (tick / rate_hz), never the wall clock.
+    `swap` replaces the controller between two updates, bumpless (seeded from the last levels).
+    """
+
+    def __init__(self, config: SessionConfig):
+        self.config = config
+        self.controller = build_controller(config)
+        self.reference = config.reference()
+        attach_trajectory(self.controller, self.reference)   # for controllers that look ahead (feedforward)
+        self.period_s = config.period_s
+        self._warm_up(config)
+        self.answered = 0
+        self.swaps = 0
+        self.last_tick = 0
+        self.last_levels = np.zeros(len(MUSCLES))
+
+    def _warm_up(self, config: SessionConfig) -> None:
+        # A compiled controller (feedforward) loads its machine code on the first update, which
+        # can take a second: do it before the session starts, then forget it.
+        plant = config.plant
+        start = JointSample(plant.initial_hip_angle, plant.initial_knee_angle)
+        self.controller.update(0.0, start, self.reference.sample(0.0), self.period_s)
+        self.controller.reset()
+
+    def update(self, state: JointState) -> tuple[Activation, Reference]:
+        t = state.tick * self.period_s
+        reference = self.reference.sample(t)
+        sample = JointSample(state.hip.angle, state.knee.angle, state.hip.velocity, state.knee.velocity)
+        levels = self.controller.update(t, sample, reference, self.period_s)
+        self.last_tick, self.last_levels = state.tick, np.asarray(levels, dtype=float)
+        activation = Activation(seq=0, stamp_ns=0, tick=state.tick, controller=self.controller.name,
+                                internals=_finite_terms(self.controller.terms()),
+                                **{muscle: float(level) for muscle, level in zip(MUSCLES, levels)})
+        reference_message = Reference(
+            seq=0, stamp_ns=0, tick=state.tick,
+            hip=JointReference(angle=reference.hip_angle, velocity=reference.hip_velocity,
+                               acceleration=reference.hip_acceleration),
+            knee=JointReference(angle=reference.knee_angle, velocity=reference.knee_velocity,
+                                acceleration=reference.knee_acceleration))
+        self.answered += 1
+        return activation, reference_message
+
+    def swap(self, request: bytes) -> ControllerSwap:
+        """Switch to the controller `request` describes (JSON of a [controller] table), or
+        refuse it with the reason; the returned event says which."""
+        before = self.controller.name
+        wanted = "?"
+        try:
+            try:
+                table = json.loads(request)
+            except (ValueError, UnicodeDecodeError) as error:
+                raise UserError(f"swap request: not a JSON controller table ({error})") from None
+            if not isinstance(table, dict):
+                raise UserError("swap request: expected a JSON object (a [controller] table)")
+            wanted = str(table.get("type", "?"))
+            from fesloop.controllers.registry import build_controller as build
+
+            controller = build(table, subject=self.config.controller_subject(), source="swap request [controller]")
+            attach_trajectory(controller, self.reference)
+            controller.seed_from(self.last_levels.copy())
+        except UserError as error:
+            return self._event(before, wanted, False, str(error))
+        self.controller = controller
+        self.swaps += 1
+        return self._event(before, controller.name, True, "")
+
+    def _event(self, before: str, after: str, accepted: bool, reason: str) -> ControllerSwap:
+        return ControllerSwap(seq=0, stamp_ns=0, tick=self.last_tick, from_controller=before, to_controller=after,
+                              accepted=accepted, reason=reason)
+
+
+class StimulatorStep:
+    """The stimulator's safety core (`StimulatorCore`) as messages: a command in, what the
+    channels deliver and the status out.
+
+    `update(command, now_s)` takes an `Activation`, an `EStop`, `MALFORMED` (a command that
+    failed to decode: zero on every channel) or None (no command: the watchdog looks at the
+    clock), at time `now_s` (s, the watchdog's clock), and returns the stimulation to deliver
+    (None when nothing changed) and the status (None unless it changed, or an e-stop or a
+    watchdog trip must be told). ``estop`` with reset = true clears the latch and re-arms (the
+    operator who resets means to go on).
+    """
+
+    def __init__(self, config: SessionConfig):
+        self.core = build_stimulator(config)
+        self.last_tick = 0  # the tick of the newest valid activation, which the stimulation carries
+        self._last_status = None
+
+    def activate(self) -> None:
+        self.core.arm()
+
+    def deactivate(self) -> Stimulation:
+        """Disarm: zero on every channel."""
+        return self._stimulation(self.core.disarm())
+
+    def update(self, command, now_s: float) -> tuple[Stimulation | None, StimulatorStatus | None]:
+        core = self.core
+        if command is None:
+            trips = core.counters["watchdog_trips"]
+            delivered = core.tick(now_s)
+            if core.counters["watchdog_trips"] != trips:  # it tripped: the output just went to zero
+                return self._stimulation(delivered), self.status(force=True)
+            return None, self.status()
+        if type(command) is EStop:
+            if command.reset:
+                core.reset()
+                core.arm()
+            else:
+                core.estop(f"{command.source}: {command.reason}")
+            return self._stimulation(core.output), self.status(force=True)
+        if command is MALFORMED:
+            delivered = core.apply(None, now_s)
+        else:
+            self.last_tick = command.tick
+            delivered = core.apply([command.hip_flexor, command.hip_extensor, command.knee_flexor,
+                                    command.knee_extensor], now_s)
+        return self._stimulation(delivered), self.status()
+
+    def status(self, force: bool = False) -> StimulatorStatus | None:
+        """The status, if it changed since the last one returned (or `force`), else None."""
+        status = self.core.status()
+        snapshot = (status.state, tuple(status.faults))
+        if not force and snapshot == self._last_status:
+            return None
+        self._last_status = snapshot
+        return StimulatorStatus(seq=0, stamp_ns=0, state=status.state, faults=tuple(status.faults),
+                                counters=dict(status.counters))
+
+    def _stimulation(self, delivered) -> Stimulation:
+        channels = {muscle: Channel(level=float(c.level), pulse_width_us=float(c.pulse_width_us),
+                                    current_ma=float(c.current_ma), frequency_hz=float(c.frequency_hz))
+                    for muscle, c in zip(MUSCLES, delivered.channels)}
+        return Stimulation(seq=0, stamp_ns=0, tick=self.last_tick, limited=bool(delivered.limited), **channels)
