@@ -29,11 +29,10 @@ from fesloop.msgs import DecodeError, Diagnostics, decode
 from fesloop.nodes.bus import NodeBus, ZenohSettings, free_ports
 from fesloop.nodes.config import SessionConfig, load_session
 from fesloop.nodes.endpoints import endpoint_arguments
+from fesloop.nodes.node import START_ORDER
 from fesloop.nodes.scheduling import realtime_permitted
 
-__all__ = ["NODE_NAMES", "Launch", "launch", "say"]
-
-NODE_NAMES = ("recorder", "stimulator", "controller", "plant")
+__all__ = ["Launch", "launch", "say"]
 STOP_TIMEOUT_S = 15.0
 PROGRESS_PERIOD_S = 10.0
 
@@ -63,7 +62,7 @@ def _node_command(name: str, config: SessionConfig, listen: str, connect: list[s
 
 def launch(config_path: str | Path, *, progress=say) -> Launch:
     config = load_session(config_path)
-    names = [n for n in NODE_NAMES if n != "recorder" or config.recorder.enabled]
+    names = [n for n in START_ORDER if n != "recorder" or config.recorder.enabled]
     # A fixed full mesh: every node listens on its own port and connects to the hub and to every
     # node started before it. With gossip, two peers could dial each other at once and Zenoh
     # replaced one link with the other mid-session, losing a second of messages on it.

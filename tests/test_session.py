@@ -17,6 +17,7 @@ import pytest
 from fesloop.analysis.recording import read_session
 from fesloop.nodes.bus import free_ports
 from fesloop.nodes.config import DEFAULT_REALTIME_PRIORITY, load_session
+from fesloop.nodes.node import PORTS, START_ORDER, peers_of
 from fesloop.nodes.scheduling import realtime_permitted
 from fesloop.nodes.offline import run_offline
 from bus_helpers import read_until_ticking
@@ -167,3 +168,15 @@ def test_launcher_ports_are_distinct_free_and_outside_the_ephemeral_range():
     for port in ports[:20]:
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
             probe.bind(("127.0.0.1", port))
+
+
+def test_whom_a_node_waits_for_follows_from_its_ports_and_the_start_order():
+    # each node reaches, before it says it is alive, the earlier-started nodes that read what it
+    # publishes; the plant (last) closes the ring: it waits for everyone and nobody waits for it
+    assert START_ORDER == ("recorder", "stimulator", "controller", "plant")  # as `fesloop run` starts them
+    assert peers_of("recorder") == ()
+    assert peers_of("stimulator") == ("recorder",)
+    assert peers_of("controller") == ("recorder", "stimulator")
+    assert peers_of("plant") == ("recorder", "stimulator", "controller")
+    assert peers_of("plant", recorder=False) == ("stimulator", "controller")
+    assert PORTS["controller"].topics == ("activation", "reference", "diagnostics", "controller/event")
