@@ -7,14 +7,13 @@ ways, chosen when the node is built:
 - ``subscribes``: Zenoh callbacks do one thing, hand (topic, payload, receive time) to the
   node's own thread through one FIFO inbox, which the loop waits on (`receive`). No logic and no
   Zenoh call ever runs inside a callback.
-- ``waits_on``: the one topic a loop answers (the controller's joint_state, in lockstep the
-  stimulator's activation and the plant's stim) waits in a Zenoh (Rust) FIFO channel and the
+- ``waits_on``: the one topic a loop answers (the controller's joint_state, the stimulator's
+  activation and the plant's stim) waits in a Zenoh (Rust) FIFO channel and the
   node's own thread blocks in it directly (`receive` too): no Python callback thread between
   Zenoh and the loop. A callback subscriber costs a thread hand-off per sample: measured, its
   thread took 30-35 us of CPU a tick in each node, and the hop is on the loop's critical path.
-  A `Waker` wakes the wait every ``wake_period_s`` and whenever the inbox (the other topics,
-  queries) gets something, so timers, other inputs and stop requests are seen; a timeout thus
-  ends up to about one wake period late. Measured (lockstep with the recorder, 6000 ticks, three
+  A `Waker` wakes the wait at its deadline, every ``wake_period_s`` and whenever the inbox (the
+  other topics, queries) gets something, so timers, other inputs and stop requests are seen. Measured (lockstep with the recorder, 6000 ticks, three
   interleaved runs a side, load 4-5; together with the stimulator core's float fast path): CPU
   per tick of the four nodes 1871 -> 1793 us (median), 1801 -> 1642 us (minimum), ticks/s 600
   -> 639 (median); `benchmarks/bench_bus.py` compares the two ways on a ping-pong.
@@ -306,13 +305,15 @@ class NodeBus:
 
     def receive(self, timeout_s: float | None) -> Inbound | None:
         """The next inbound sample, waiting at most timeout_s (None: forever; 0: no wait), or
-        None. With `waits_on`, the inbox first, then the direct topic; a wait then ends at the
-        first wake-up after timeout_s (up to about one wake_period_s late)."""
+        None. With `waits_on`, the inbox first, then the direct topic; the waker ends a wait at
+        its deadline (a thread wake-up late, some 10-100 us)."""
         if self._direct is None:
             return self.inbox.get(timeout_s)
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         no_wait = deadline is not None and timeout_s <= 0
         waker = self._waker
+        if not no_wait:
+            waker.wake_at(deadline)
         waker.armed = not no_wait  # before the inbox is looked at: a poke after that wakes the wait
         try:
             while True:

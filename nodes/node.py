@@ -12,8 +12,10 @@ A node declares its ports as message types (`PORTS`); their keys come from
 
 `run_node` does the part every node does alike (signals, SCHED_FIFO via
 `fesloop.nodes.scheduling` before the session opens so that Zenoh's threads inherit it, the
-frozen start-up heap, the `with`, the `finally`); `Outlet` publishes a step's messages with
-`seq` (+1 per message on each topic) and `stamp_ns` (the wall clock as it leaves) set.
+frozen start-up heap, the `with`, diagnostics once a second, the `finally`); `Outlet` publishes
+a step's messages with `seq` (+1 per message on each topic) and `stamp_ns` (the wall clock as
+it leaves) set. How each input is read is the node's choice (`LoopNode.answers`, see
+`fesloop.nodes.bus`).
 """
 
 from __future__ import annotations
@@ -23,13 +25,13 @@ import time
 from dataclasses import dataclass
 
 from fesloop.msgs.codec import encode
+from fesloop.msgs.topics import TOPICS
+from fesloop.msgs.types import (MESSAGE_TYPES, Activation, ControllerSwap, Diagnostics, EStop, JointState, Message,
+                                Reference, Stimulation, StimulatorStatus)
 from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import SessionConfig
 from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
 from fesloop.nodes.scheduling import schedule_loop
-from fesloop.msgs.topics import TOPICS
-from fesloop.msgs.types import (MESSAGE_TYPES, Activation, ControllerSwap, Diagnostics, EStop, JointState, Message,
-                                Reference, Stimulation, StimulatorStatus)
 
 __all__ = ["Ports", "PORTS", "START_ORDER", "peers_of", "Outlet", "stamped", "LoopNode", "run_node"]
 
@@ -40,9 +42,6 @@ class Ports:
 
     inputs: tuple[type[Message], ...] = ()
     outputs: tuple[type[Message], ...] = ()
-
-    def reads(self, topic: str) -> bool:
-        return any(TOPICS[cls] == topic for cls in self.inputs)
 
     @property
     def topics(self) -> tuple[str, ...]:

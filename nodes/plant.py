@@ -39,13 +39,11 @@ class PlantNode(LoopNode):
     """The plant's loop. Counters are public for the tests and the summary."""
 
     name = "plant"
+    answers = "stim"  # waited on straight from Zenoh, in both modes: no callback thread between
 
     def __init__(self, config: SessionConfig, stop, realtime_priority: int = 0):
         super().__init__(config, stop, realtime_priority)
         self.lockstep = config.mode == "lockstep"
-        # lockstep: the loop waits on stim straight from Zenoh (the throughput case; its timeout may
-        # end a wake period late); realtime keeps the inbox's exact timed waits for its deadlines
-        self.answers = "stim" if self.lockstep else None
         self.wake_period_s = min(0.02, config.plant.stim_timeout_ms / 4e3)
         self.step = PlantStep(config)
         self.ticks_published = 0

@@ -48,14 +48,12 @@ class StimulatorNode(LoopNode):
     """Message handling and the watchdog's clock around a StimulatorStep."""
 
     name = "stimulator"
+    answers = "activation"  # waited on straight from Zenoh: no callback thread between
     on_demand = ("joint_state",)  # lockstep: the clock, consulted while activations are overdue
 
     def __init__(self, config: SessionConfig, stop, realtime_priority: int = 0):
         super().__init__(config, stop, realtime_priority)
         self.session_clock = config.mode == "lockstep"
-        # lockstep: the loop waits on activations straight from Zenoh (the throughput case);
-        # realtime keeps the inbox's exact timed waits for the wall-clock watchdog
-        self.answers = "activation" if self.session_clock else None
         self.timer_s = self.wake_period_s = min(config.period_s, 0.005)
         self.period_s = config.period_s
         self.session_tick = 0  # lockstep: the newest tick known, from activations or joint states
