@@ -7,16 +7,20 @@ Floor and loop are scheduled alike: SCHED_FIFO at --realtime-priority where perm
 sessions' default, 50), else the normal scheduler with the short slice the nodes then ask for
 (see fesloop.nodes.scheduling); the first line says which.
 
-1. Floor: a bare 100-byte Zenoh ping-pong between two processes on loopback (peer mode,
-   callbacks handing samples to the main thread through a queue, scheduled as the nodes are).
-2. Realtime at 100 Hz and at 500 Hz for --seconds with the recorder on (`fesloop run`):
-   tick period deviation p99, late stimulations, state-to-stimulation latency p50/p99.
-3. Lockstep: closed-loop ticks per second (three hops a tick: plant -> controller ->
-   stimulator -> plant), with the recorder (from the recording's receive times) and without
-   it (from the plant's own loop time), and their ratio to the floor's 1.5 round trips per tick;
-   and the CPU time per tick of each node process (all its threads, from /proc, over the loop's
-   own time span: `node_cpu.py`), against the floor's CPU for 1.5 round trips (both processes).
-   On a shared machine the CPU per tick is the figure to compare; ticks/s follows the load.
+1. Floors, bare Zenoh rings on loopback (`bare_ring`: each process blocked in a Zenoh FIFO
+   channel in its main thread, relaying 200 B express, scheduled as the nodes are): a
+   2-process ping-pong (the two-hop round trip) and a 3-process ring (a tick's three hops,
+   plant -> controller -> stimulator -> plant, with no work), the ring measured just before
+   and just after the lockstep session it is compared with.
+2. Realtime at 100, 500 and 1000 Hz for --seconds with the recorder on (`fesloop run`): tick
+   period deviation p99, late stimulations (count and share of ticks), state-to-stimulation
+   latency p50/p99 and its ratio to the ping-pong's p99.
+3. Lockstep: closed-loop ticks per second without the recorder (from the plant's own loop
+   time) against the ring's round trips per second, and with the recorder (from the
+   recording's receive times); and the CPU time per tick of each node process (all its
+   threads, from /proc, over the loop's own time span: `node_cpu.py`), against the ring's CPU
+   a round trip (all three processes). On a shared machine the CPU per tick is the figure to
+   compare; ticks/s follows the load, hence the ratios to floors measured in the same run.
 Prints every figure with its ratio to the floor measured in the same run, and the machine's
 load average when it was measured (the machine may be shared).
 """
@@ -41,73 +45,88 @@ from fesloop.nodes.config import DEFAULT_REALTIME_PRIORITY  # noqa: E402
 from fesloop.nodes.scheduling import describe, realtime_permitted  # noqa: E402
 SUBJECT = REPO / "subjects" / "default.toml"
 
-ECHO = textwrap.dedent("""
-    import queue, sys, time, zenoh
+RELAY = textwrap.dedent("""
+    import sys, zenoh
     from fesloop.nodes.bus import ZenohSettings, zenoh_config
     from fesloop.nodes.scheduling import schedule_loop
-    schedule_loop(int(sys.argv[2]))
-    port = int(sys.argv[1])
-    inbox = queue.SimpleQueue()
-    with zenoh.open(zenoh_config(ZenohSettings(listen=(), connect=(f"tcp/127.0.0.1:{port}",), gossip=False))) as s:
-        pub = s.declare_publisher("bench/pong", congestion_control=zenoh.CongestionControl.DROP, express=True,
+    name, listen, connect, inbound, outbound, priority = sys.argv[1:7]
+    schedule_loop(int(priority))
+    settings = ZenohSettings(listen=tuple(e for e in listen.split(",") if e), connect=tuple(connect.split(",")),
+                             gossip=False)
+    with zenoh.open(zenoh_config(settings)) as s:
+        pub = s.declare_publisher(outbound, congestion_control=zenoh.CongestionControl.DROP, express=True,
                                   priority=zenoh.Priority.REAL_TIME)
-        sub = s.declare_subscriber("bench/ping", lambda sample: inbox.put(sample.payload.to_bytes()))
-        token = s.liveliness().declare_token("bench/@node/echo")
+        sub = s.declare_subscriber(inbound, zenoh.handlers.FifoChannel(1024))
+        token = s.liveliness().declare_token(f"bench/@node/{name}")
         while True:
-            payload = inbox.get()
+            payload = sub.recv().payload.to_bytes()
+            pub.put(payload)
             if payload == b"stop":
                 break
-            pub.put(payload)
         token.undeclare(); sub.undeclare(); pub.undeclare()
 """)
+PAYLOAD = b"x" * 200  # about a joint state's size
+WARM_UP = 200
 
 
-def ping_pong(realtime_priority: int, count: int = 3000) -> dict:
-    import queue
-
+def bare_ring(hops: int, realtime_priority: int, count: int) -> dict:
+    """The floor: `hops` processes in a ring on loopback (this one and hops - 1 relays), each
+    blocked in a Zenoh FIFO channel in its main thread and publishing express to the next, as
+    the loop's nodes at their leanest: no decode, no work, no callback thread. Two hops is a
+    ping-pong. Returns the round trips' p50/p99/max (us), round trips per second and the CPU per
+    round trip of all the processes (us)."""
     import numpy as np
     import zenoh
 
-    from fesloop.nodes.bus import ZenohSettings, free_port, zenoh_config
+    from fesloop.nodes.bus import ZenohSettings, free_ports, zenoh_config
     from fesloop.nodes.scheduling import schedule_loop
 
     schedule_loop(realtime_priority)  # as the nodes do; this process runs nothing else afterwards
-    port = free_port()
-    inbox: queue.SimpleQueue = queue.SimpleQueue()
-    with zenoh.open(zenoh_config(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",), gossip=False))) as session:
-        sub = session.declare_subscriber("bench/pong", lambda sample: inbox.put(time.perf_counter_ns()))
-        pub = session.declare_publisher("bench/ping", congestion_control=zenoh.CongestionControl.DROP, express=True,
-                                        priority=zenoh.Priority.REAL_TIME)
-        echo = subprocess.Popen([sys.executable, "-c", ECHO, str(port), str(realtime_priority)])
+    ports = free_ports(hops)
+    endpoints = [f"tcp/127.0.0.1:{port}" for port in ports]
+    with zenoh.open(zenoh_config(ZenohSettings(listen=(endpoints[0],), gossip=False))) as session:
+        back = session.declare_subscriber(f"bench/ring/{hops - 1}", zenoh.handlers.FifoChannel(1024))
+        pub = session.declare_publisher("bench/ring/0", congestion_control=zenoh.CongestionControl.DROP,
+                                        express=True, priority=zenoh.Priority.REAL_TIME)
+        relays = [subprocess.Popen([sys.executable, "-c", RELAY, f"relay{index}", endpoints[index],
+                                    ",".join(endpoints[:index]), f"bench/ring/{index - 1}", f"bench/ring/{index}",
+                                    str(realtime_priority)]) for index in range(1, hops)]  # a full mesh
         try:
-            deadline = time.monotonic() + 30
-            while not any(r.ok for r in session.liveliness().get("bench/@node/echo", timeout=0.5)):
-                if time.monotonic() > deadline:
-                    raise RuntimeError("echo process did not come up")
-            payload = b"x" * 100
+            deadline = time.monotonic() + 60
+            for index in range(1, hops):
+                while not any(r.ok for r in session.liveliness().get(f"bench/@node/relay{index}", timeout=0.5)):
+                    if time.monotonic() > deadline:
+                        raise RuntimeError(f"relay {index} did not come up")
+            for _ in range(WARM_UP):  # until every declaration has reached every publisher
+                pub.put(PAYLOAD)
+                waited = time.monotonic() + 1.0
+                while back.try_recv() is None and time.monotonic() < waited:
+                    time.sleep(0.0002)
+            while back.try_recv() is not None:
+                pass
             rtts = []
-            cpu_start = None
-            for index in range(count + 200):
-                if index == 200:  # warm-up done
-                    cpu_start = time.process_time() + process_cpu_s(echo.pid)
+            cpu_start = time.process_time() + sum(process_cpu_s(r.pid) for r in relays)
+            started = time.perf_counter_ns()
+            for _ in range(count):
                 sent = time.perf_counter_ns()
-                pub.put(payload)
-                try:
-                    received = inbox.get(timeout=1.0)
-                except queue.Empty:
-                    continue
-                if index >= 200:  # warm-up
-                    rtts.append(received - sent)
-            cpu_s = time.process_time() + process_cpu_s(echo.pid) - cpu_start
+                pub.put(PAYLOAD)
+                back.recv()
+                rtts.append(time.perf_counter_ns() - sent)
+            wall_s = (time.perf_counter_ns() - started) / 1e9
+            cpu_s = time.process_time() + sum(process_cpu_s(r.pid) for r in relays) - cpu_start
             pub.put(b"stop")
         finally:
-            echo.wait(timeout=10)
-            sub.undeclare()
+            for relay in relays:
+                try:
+                    relay.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    relay.kill()
+            back.undeclare()
             pub.undeclare()
     values = np.array(rtts) / 1e3
     return {"samples": int(values.size), "p50_us": float(np.percentile(values, 50)),
             "p99_us": float(np.percentile(values, 99)), "max_us": float(values.max()),
-            "cpu_us": cpu_s / count * 1e6}  # both processes, per round trip
+            "rate": count / wall_s, "cpu_us": cpu_s / count * 1e6}
 
 
 def load() -> str:
@@ -181,7 +200,7 @@ def cpu_line(per_tick: dict, floor_us: float) -> str:
         return "CPU per tick: not measured (the plant did not say when its loop started)"
     total = sum(per_tick.values())
     nodes = ", ".join(f"{name} {us:.0f}" for name, us in per_tick.items())
-    return f"CPU per tick: {nodes} = {total:.0f} us ({total / floor_us:.2f}x the floor's {floor_us:.0f} us for 3 hops)"
+    return f"CPU per tick: {nodes} = {total:.0f} us ({total / floor_us:.2f}x the bare ring's {floor_us:.0f} us)"
 
 
 def main() -> int:
@@ -198,33 +217,43 @@ def main() -> int:
     refused = f" (SCHED_FIFO {args.realtime_priority} not permitted)" if args.realtime_priority and not priority else ""
     print(f"scheduling of the floor and the loop: {describe(priority)}{refused}")
 
-    floor = ping_pong(priority)
-    print(f"floor: Zenoh ping-pong between two processes, 100 B: p50 {floor['p50_us']:.0f} us, "
-          f"p99 {floor['p99_us']:.0f} us, max {floor['max_us']:.0f} us ({floor['samples']} round trips), "
-          f"CPU {floor['cpu_us']:.0f} us a round trip (both processes); {load()}")
-    one_tick_floor_us = 1.5 * floor["p50_us"]  # three hops = one and a half round trips
-    one_tick_cpu_floor_us = 1.5 * floor["cpu_us"]
+    ring_count = 3000 if args.quick else 12000
+
+    def ring_line(name: str, floor: dict) -> str:
+        return (f"{name}: p50 {floor['p50_us']:.0f} us, p99 {floor['p99_us']:.0f} us, max {floor['max_us']:.0f} us "
+                f"a round trip = {floor['rate']:.0f} round trips/s ({floor['samples']}), CPU {floor['cpu_us']:.0f} us "
+                f"a round trip (all processes); {load()}")
+
+    pong = bare_ring(2, priority, 3000)
+    print(ring_line("floor, bare 2-process ping-pong", pong))
     with tempfile.TemporaryDirectory(prefix="bench-loop-") as tmp:
         directory = Path(tmp)
-        for rate in (100, 500) if args.only != "lockstep" else ():
+        for rate in (100, 500, 1000) if args.only != "lockstep" else ():
             result, _ = session(directory, f"realtime{rate}", "realtime", rate, seconds, priority)
             latency = result["latency_us"]
+            late_percent = 100.0 * result["late"] / max(1, result["ticks"])
             print(f"realtime {rate} Hz, {seconds:g} s, recorder on: {result['ticks']} ticks, "
-                  f"late {result['late']}, missed {result['missed']}; "
+                  f"late {result['late']} ({late_percent:.3f} %), missed {result['missed']}; "
                   f"tick period deviation p99 {result['period_deviation_us']['p99']} us "
-                  f"(max {result['period_deviation_us']['max']} us); latency state->stimulation "
-                  f"p50 {latency['p50']} us ({latency['p50'] / one_tick_floor_us:.2f}x the 3-hop floor), "
-                  f"p99 {latency['p99']} us; {load()}")
+                  f"(max {result['period_deviation_us']['max']} us); latency state->stimulation (3 hops) "
+                  f"p50 {latency['p50']} us, p99 {latency['p99']} us ({latency['p99'] / pong['p99_us']:.2f}x the "
+                  f"ping-pong's p99 of {pong['p99_us']:.0f} us); {load()}")
         if args.only == "realtime":
             return 0
         ticks = 3000 if args.quick else 12000
-        floor_rate = 1e6 / one_tick_floor_us
+        # the ring just before and just after the session it is the floor of: the load moves
+        before = bare_ring(3, priority, ring_count)
         bare_ticks, bare_s, bare_cpu = lockstep_without_recorder(directory, ticks, priority)
+        after = bare_ring(3, priority, ring_count)
+        print(ring_line("floor, bare 3-process ring before", before))
+        print(ring_line("floor, bare 3-process ring after", after))
+        ring_rate = (before["rate"] + after["rate"]) / 2
+        ring_cpu_us = (before["cpu_us"] + after["cpu_us"]) / 2
         bare_rate = (bare_ticks - 1) / bare_s
         print(f"lockstep, recorder off: {bare_ticks} ticks in {bare_s:.2f} s (plant loop) = {bare_rate:.0f} ticks/s "
-              f"({bare_rate / floor_rate:.2f}x the floor of {floor_rate:.0f} ticks/s at 1.5 round trips a tick); "
+              f"= {bare_rate / ring_rate:.2f}x the bare 3-process ring's {ring_rate:.0f} round trips/s around it; "
               f"{load()}")
-        print(f"  {cpu_line(bare_cpu, one_tick_cpu_floor_us)}")
+        print(f"  {cpu_line(bare_cpu, ring_cpu_us)}")
         result, cpu = session(directory, "lockstep", "lockstep", 100, ticks / 100, priority)
         from fesloop.analysis.recording import read_session
 
@@ -233,10 +262,10 @@ def main() -> int:
         span_s = (states[-1].log_time_ns - states[0].log_time_ns) / 1e9
         rate = (len(states) - 1) / span_s
         print(f"lockstep, recorder on: {len(states)} ticks in {span_s:.2f} s (recorded receive times) = "
-              f"{rate:.0f} ticks/s ({rate / floor_rate:.2f}x the floor of {floor_rate:.0f} ticks/s); "
-              f"latency p50 {result['latency_us']['p50']} us; {load()}")
+              f"{rate:.0f} ticks/s ({rate / ring_rate:.2f}x the ring); latency p50 {result['latency_us']['p50']} us; "
+              f"{load()}")
         per_tick = cpu.per_tick_us(states[0].log_time_ns / 1e9, states[-1].log_time_ns / 1e9, len(states) - 1)
-        print(f"  {cpu_line(per_tick, one_tick_cpu_floor_us)}")
+        print(f"  {cpu_line(per_tick, ring_cpu_us)}")
     return 0
 
 
