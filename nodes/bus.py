@@ -8,15 +8,16 @@ ways, chosen when the node is built:
   node's own thread through one FIFO inbox, which the loop waits on (`receive`). No logic and no
   Zenoh call ever runs inside a callback.
 - ``waits_on``: the one topic a loop answers (the controller's joint_state, the stimulator's
-  activation and the plant's stim) waits in a Zenoh (Rust) FIFO channel and the
-  node's own thread blocks in it directly (`receive` too): no Python callback thread between
-  Zenoh and the loop. A callback subscriber costs a thread hand-off per sample: measured, its
-  thread took 30-35 us of CPU a tick in each node, and the hop is on the loop's critical path.
-  A `Waker` wakes the wait at its deadline, every ``wake_period_s`` and whenever the inbox (the
-  other topics, queries) gets something, so timers, other inputs and stop requests are seen. Measured (lockstep with the recorder, 6000 ticks, three
-  interleaved runs a side, load 4-5; together with the stimulator core's float fast path): CPU
-  per tick of the four nodes 1871 -> 1793 us (median), 1801 -> 1642 us (minimum), ticks/s 600
-  -> 639 (median); `benchmarks/bench_bus.py` compares the two ways on a ping-pong.
+  activation and the plant's stim) waits in a Zenoh (Rust) FIFO channel and the node's own
+  thread blocks in it directly (`receive` too): no Python callback thread between Zenoh and the
+  loop. A callback subscriber costs a thread hand-off per sample: measured, its thread took
+  30-35 us of CPU a tick in each node, and the hop is on the loop's critical path. A `Waker`
+  wakes the wait at its deadline, every ``wake_period_s`` and whenever the inbox (the other
+  topics, queries) gets something, so timers, other inputs and stop requests are seen.
+  Measured (lockstep with the recorder, 6000 ticks, three interleaved runs a side, load 4-5;
+  together with the stimulator core's float fast path): CPU per tick of the four nodes 1871 ->
+  1793 us (median), 1801 -> 1642 us (minimum), ticks/s 600 -> 639 (median);
+  `benchmarks/bench_bus.py` compares the two ways on a ping-pong.
 - ``batched``: samples wait in a Zenoh (Rust) FIFO channel, with no Python and no GIL per
   sample until the loop takes them all at once (`drain`); the receive time is the Zenoh
   timestamp put on each sample as it arrives (timestamping is switched on for such a node).

@@ -33,6 +33,7 @@ from fesloop.nodes.node import START_ORDER
 from fesloop.nodes.scheduling import realtime_permitted
 
 __all__ = ["Launch", "launch", "say"]
+
 STOP_TIMEOUT_S = 15.0
 PROGRESS_PERIOD_S = 10.0
 
