@@ -92,3 +92,17 @@ def test_the_inbox_is_fifo_across_threads_and_its_waits_end_on_time():
     assert None not in taken and inbox.get(0.01) is None  # nothing lost, nothing left
     for producer in range(3):
         assert [i for p, i in taken if p == producer] == list(range(2000))  # each producer's order kept
+
+
+def test_a_wait_on_the_answered_topic_ends_at_its_timeout_not_at_the_next_wake_period():
+    # the realtime plant's deadlines are such waits: they must end on time, not a wake period late
+    from fesloop.nodes.bus import NodeBus, ZenohSettings, free_port
+
+    settings = ZenohSettings(listen=(f"tcp/127.0.0.1:{free_port()}",), gossip=False)
+    with NodeBus("waiter", settings, namespace="waits", waits_on="answer", wake_period_s=5.0) as bus:
+        for timeout_s in (0.02, 0.2, 0.05):
+            started = time.monotonic()
+            assert bus.receive(timeout_s) is None
+            waited = time.monotonic() - started
+            assert timeout_s <= waited < timeout_s + 1.0, (timeout_s, waited)
+        assert bus.receive(0) is None
