@@ -30,7 +30,6 @@ recorder node) calls `poll` from its loop so the last chunk does not wait for th
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import re
@@ -77,7 +76,7 @@ def topic_schema(topic: str, namespace: str = "leg") -> TopicSchema | None:
         cls = message_type(topic, namespace)
     except (KeyError, ValueError):
         return None
-    fields = {f.name for f in dataclasses.fields(cls)}
+    fields = set(cls.__struct_fields__)
     return TopicSchema(schema_name(cls), schema_bytes(cls), SCHEMA_ENCODING,
                        single_publisher=not fields & {"node", "source"})
 

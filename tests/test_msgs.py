@@ -1,8 +1,7 @@
-"""fesloop.msgs: round trips, the generated JSON Schemas, strict decoding, fuzzing, topics, speed."""
+"""fesloop.msgs: round trips, the JSON Schemas, strict decoding, wire compatibility, fuzzing, topics, speed."""
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import io
 import json
@@ -10,13 +9,17 @@ import math
 import time
 
 import jsonschema
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from fesloop import msgs as M
-from fesloop.msgs.fields import describe
+
+
+def _names(cls) -> list[str]:
+    return [f.name for f in msgspec.structs.fields(cls)]
 
 T = 1_712_345_678_123_456_789
 CH = M.Channel(level=0.5, pulse_width_us=250.0, current_ma=40.0, frequency_hz=40.0)
@@ -75,8 +78,8 @@ def test_encoding_is_compact_utf8_json_in_definition_order(msg):
     data = M.encode(msg)
     assert isinstance(data, bytes)
     obj = json.loads(data.decode("utf-8"))
-    assert data == json.dumps(obj, separators=(",", ":")).encode()
-    assert list(obj) == [f.name for f in describe(type(msg))]
+    assert data == json.dumps(obj, separators=(",", ":"), ensure_ascii=False).encode()
+    assert list(obj) == _names(type(msg))
     assert obj["seq"] == msg.seq and obj["stamp_ns"] == msg.stamp_ns
 
 
@@ -129,8 +132,8 @@ def test_encode_accepts_exact_numpy_values():
 def _replace(msg, path: str, value):
     head, _, rest = path.partition(".")
     if rest:
-        return dataclasses.replace(msg, **{head: _replace(getattr(msg, head), rest, value)})
-    return dataclasses.replace(msg, **{head: value})
+        return msgspec.structs.replace(msg, **{head: _replace(getattr(msg, head), rest, value)})
+    return msgspec.structs.replace(msg, **{head: value})
 
 
 @pytest.mark.parametrize("msg, path, value", [
@@ -174,7 +177,7 @@ def test_schema_is_draft_2020_12_and_describes_every_field(cls):
     assert schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
     assert schema["title"] == M.schema_name(cls) == f"fesloop.msgs.{cls.__name__}"
     assert schema["additionalProperties"] is False
-    assert list(schema["properties"]) == [f.name for f in describe(cls)]
+    assert list(schema["properties"]) == _names(cls)
     for name, prop in schema["properties"].items():
         assert prop["description"], name
     assert json.loads(M.schema_bytes(cls)) == schema
@@ -189,7 +192,7 @@ def test_schema_descriptions_carry_units():
     ch = M.json_schema(M.Stimulation)["properties"]["knee_extensor"]["properties"]
     assert ch["pulse_width_us"]["description"].endswith("[us]") and ch["current_ma"]["description"].endswith("[mA]")
     assert ch["level"]["minimum"] == 0.0 and ch["level"]["maximum"] == 1.0
-    assert M.json_schema(M.StimulatorStatus)["properties"]["state"]["enum"] == list(M.STIMULATOR_STATES)
+    assert sorted(M.json_schema(M.StimulatorStatus)["properties"]["state"]["enum"]) == sorted(M.STIMULATOR_STATES)
 
 
 @pytest.mark.parametrize("msg", SAMPLES, ids=_ids)
@@ -351,19 +354,71 @@ def test_duplicate_field_is_rejected():
     nested = M.encode(SAMPLES[0]).replace(b'"angle":0.1', b'"angle":0.1,"angle":0.2')
     with pytest.raises(M.DecodeError, match="angle"):
         M.decode(M.JointState, nested)
-    # a colon inside a string is no duplicate (this takes the slow path and passes)
+    # a colon inside a string is no duplicate
     assert M.decode(M.Activation, M.encode(SAMPLES[3])) == SAMPLES[3]
+
+
+def test_duplicate_field_is_rejected_in_bytes_another_writer_made():
+    """Bytes that are not what `encode` writes take the slow path, which finds a repeated key
+    whatever else differs: whitespace, an omitted optional field (that the duplicate would
+    balance in a count of keys), an invalid first occurrence."""
+    pretty = json.dumps(json.loads(M.encode(SAMPLES[2])), indent=2)
+    with pytest.raises(M.DecodeError, match=r"Activation\.tick: duplicate field"):
+        M.decode(M.Activation, pretty.replace('"tick": 3,', '"tick": 3, "tick": 4,').encode())
+    estop = b'{"seq":0,"stamp_ns":1,"reason":"stop","reason":"never mind","source":"operator"}'  # no reset
+    with pytest.raises(M.DecodeError, match=r"EStop\.reason: duplicate field"):
+        M.decode(M.EStop, estop)
+    first_invalid = M.encode(SAMPLES[2]).replace(b'"hip_flexor":0.0', b'"hip_flexor":7.0,"hip_flexor":0.0')
+    with pytest.raises(M.DecodeError, match="hip_flexor"):
+        M.decode(M.Activation, first_invalid)
+    assert M.decode(M.Activation, pretty.encode()) == SAMPLES[2]
+
+
+# What the previous codec (hand-written, before msgspec) put on the wire and in recordings:
+# non-ASCII escaped, floats as Python's repr (1e-05, 1e+16). They decode to the same messages.
+PREVIOUS_CODEC = [
+    (b'{"seq":0,"stamp_ns":1712345678123456789,"reason":"Not-Aus gedr\\u00fcckt \\u270b \\"quoted\\" \\\\ back",'
+     b'"source":"operator","reset":false}', SAMPLES[7]),
+    (b'{"seq":7,"stamp_ns":1712345678123456789,"tick":7,"hip":{"angle":1.2e-05,"velocity":-2.5e-07},'
+     b'"knee":{"angle":1e+16,"velocity":-1.7976931348623157e+308}}',
+     M.JointState(seq=7, stamp_ns=T, tick=7, hip=M.Joint(angle=1.2e-05, velocity=-2.5e-07),
+                  knee=M.Joint(angle=1e16, velocity=-1.7976931348623157e308))),
+    (b'{"seq":5,"stamp_ns":1712345678123456789,"tick":4,"controller":"mypkg.ctrl:Mine","hip_flexor":1e-05,'
+     b'"hip_extensor":0.2,"knee_flexor":0.0,"knee_extensor":1.0,"internals":{"p":1e+22,"i":-2.5}}',
+     M.Activation(seq=5, stamp_ns=T, tick=4, controller="mypkg.ctrl:Mine", hip_flexor=1e-05, hip_extensor=0.2,
+                  knee_flexor=0.0, knee_extensor=1.0, internals={"p": 1e22, "i": -2.5})),
+]
+
+
+@pytest.mark.parametrize("data, msg", PREVIOUS_CODEC, ids=lambda v: type(v).__name__ if isinstance(v, M.Message) else None)
+def test_what_the_previous_codec_wrote_still_decodes(data, msg):
+    assert M.decode(type(msg), data) == msg
+    assert json.loads(M.encode(msg)) == json.loads(data)  # the same JSON, written the new way
 
 
 @pytest.mark.parametrize("data", [
     b"", b" ", b"\xff\xfe\x00", b"\x80abc", b"not json", b"{", b"}", b"[1, 2]", b"null", b"true", b"1", b'"text"',
-    b"NaN", b"\xef\xbb\xbf{}", b'{"seq":1}garbage', b"[" * 100_000, b'{"a":' * 50_000, b'{"seq":' + b"1" * 5000 + b"}",
+    b"NaN", b"\xef\xbb\xbf{}", b'{"seq":1}garbage', b"[" * 100_000, b'{"a":' * 50_000, b'{"seq":1,"seq":' * 50_000,
+    b'{"seq":1,"stamp_ns":2,"reason":"\xff","source":"x"}', b'{"seq":1,"stamp_ns":2,"reason":"\\ud800","source":"x"}',
     '{"seq": 1}'.encode("utf-16"), '{"seq": 1}'.encode("utf-32"), b'{"seq":1,"stamp_ns":2,"tick":3,"hip":{"angle":0.1',
 ])
 def test_garbage_payload_raises_decode_error(data):
+    """Bytes that are not JSON blame the payload, even where msgspec first met a bad field."""
     with pytest.raises(M.DecodeError) as e:
         M.decode(M.JointState, data)
     assert e.value.field == "payload" and str(e.value).startswith("JointState.payload: ")
+    if data.strip():  # after a valid message, as trailing garbage
+        with pytest.raises(M.DecodeError) as e:
+            M.decode(M.JointState, M.encode(SAMPLES[0]) + data)
+        assert e.value.field == "payload"
+
+
+def test_an_integer_too_long_for_any_field_is_out_of_range():
+    # JSON allows it (the stdlib's 4300-digit limit is its own); msgspec names the field
+    with pytest.raises(M.DecodeError, match=r"JointState\.seq: integer value out of range"):
+        M.decode(M.JointState, b'{"seq":' + b"1" * 5000 + b"}")
+    with pytest.raises(M.DecodeError, match=r"Joint\w*\.hip\.angle: number out of range"):
+        M.decode(M.JointState, M.encode(SAMPLES[0]).replace(b'"angle":0.1', b'"angle":' + b"1" * 5000))
 
 
 def test_empty_object_names_the_first_missing_field():
@@ -388,8 +443,8 @@ def test_decode_error_is_the_only_error_type():
 
 # --- fuzzing -------------------------------------------------------------------------------
 
-_NAMES = sorted({f.name for cls in M.MESSAGE_TYPES for f in describe(cls)}
-                | {f.name for cls in (M.Joint, M.JointReference, M.Channel, M.PeriodStats) for f in describe(cls)})
+_NAMES = sorted({name for cls in (*M.MESSAGE_TYPES, M.Joint, M.JointReference, M.Channel, M.PeriodStats)
+                 for name in _names(cls)})
 _scalars = (st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats() | st.text(max_size=8)
             | st.sampled_from(M.STIMULATOR_STATES))
 json_values = st.recursive(
@@ -476,8 +531,8 @@ def test_decoder_and_schema_agree_on_mutated_messages(case):
     schema_ok = not has_non_finite and _validator(cls).is_valid(d)
     if msg is not None:
         assert schema_ok, d
-        defaults = {f.name: f.default() if callable(f.default) else f.default
-                    for f in describe(cls) if not f.required}
+        defaults = {f.name: f.default if f.default_factory is msgspec.NODEFAULT else f.default_factory()
+                    for f in msgspec.structs.fields(cls) if not f.required}
         # nothing lost or changed (1 == 1.0 here); an integer in a number field comes back as
         # the nearest float, which for |n| > 2**53 is not n itself (hypothesis found 2**53 + 1)
         assert _same(json.loads(M.encode(msg)), defaults | d), (json.loads(M.encode(msg)), defaults | d)
@@ -488,30 +543,33 @@ def test_decoder_and_schema_agree_on_mutated_messages(case):
         assert _has_integral_float(d)
 
 
+def _values(t: msgspec.inspect.Type):
+    """Valid values of a field, drawn from its declaration (msgspec.inspect: type and bounds)."""
+    I = msgspec.inspect
+    if isinstance(t, I.Metadata):  # a description
+        return _values(t.type)
+    if isinstance(t, I.IntType):
+        return st.integers(t.ge, t.le)
+    if isinstance(t, I.FloatType):
+        return st.floats(t.ge, t.le, allow_nan=False, allow_infinity=False)
+    if isinstance(t, I.BoolType):
+        return st.booleans()
+    if isinstance(t, I.StrType):
+        return st.text(max_size=20)
+    if isinstance(t, I.LiteralType):
+        return st.sampled_from(t.values)
+    if isinstance(t, I.VarTupleType):
+        return st.lists(_values(t.item_type), max_size=3).map(tuple)
+    if isinstance(t, I.DictType):
+        return st.dictionaries(st.text(max_size=8), _values(t.value_type), max_size=4)
+    if isinstance(t, I.StructType):
+        return st.builds(t.cls, **{f.name: _values(f.type) for f in t.fields})
+    raise AssertionError(f"no strategy for {t}")
+
+
 def _strategy(cls):
-    """Valid instances of a message (or nested) type, drawn from its declaration."""
-    fields = {}
-    for f in describe(cls):
-        if f.kind == "integer":
-            s = st.integers(f.minimum, f.maximum)
-        elif f.kind == "number":
-            s = st.floats(f.minimum, f.maximum, allow_nan=False, allow_infinity=False)
-        elif f.kind == "boolean":
-            s = st.booleans()
-        elif f.kind == "string":
-            s = st.text(max_size=20)
-        elif f.kind == "choice":
-            s = st.sampled_from(f.options)
-        elif f.kind == "strings":
-            s = st.lists(st.text(max_size=10), max_size=3).map(tuple)
-        elif f.kind == "integer_map":
-            s = st.dictionaries(st.text(max_size=8), st.integers(0, M.INT_MAX), max_size=4)
-        elif f.kind == "number_map":
-            s = st.dictionaries(st.text(max_size=8), st.floats(allow_nan=False, allow_infinity=False), max_size=4)
-        else:
-            s = _strategy(f.type)
-        fields[f.name] = s
-    return st.builds(cls, **fields)
+    """Valid instances of a message type."""
+    return _values(msgspec.inspect.type_info(cls))
 
 
 @settings(max_examples=300, deadline=None)
@@ -562,14 +620,8 @@ def test_unknown_keys_and_bad_namespaces():
 
 # --- speed ---------------------------------------------------------------------------------
 
-def test_generated_code_is_readable():
-    src = M.source(M.JointState)
-    assert "def encode_JointState(m):" in src and "def decode_JointState(o, text):" in src
-    assert "'hip.angle'" in src
-
-
 def test_encode_decode_is_fast_enough():
-    """A generous bound (10x the 10 us target); benchmarks/bench_msgs.py measures the real figure."""
+    """A generous bound (10x the target of a microsecond each); benchmarks/bench_msgs.py measures it."""
     msg, n = SAMPLES[0], 3000
     for _ in range(300):
         M.decode(M.JointState, M.encode(msg))
@@ -579,4 +631,4 @@ def test_encode_decode_is_fast_enough():
         for _ in range(n):
             M.decode(M.JointState, M.encode(msg))
         best = min(best, (time.perf_counter() - t0) / n)
-    assert best < 100e-6, f"{best * 1e6:.1f} us per encode + decode"
+    assert best < 20e-6, f"{best * 1e6:.1f} us per encode + decode"
