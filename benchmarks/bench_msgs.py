@@ -1,15 +1,19 @@
-"""Cost of fesloop.msgs encode + decode, against baselines measured in the same run.
+"""Cost of fesloop.msgs encode and decode, against baselines measured in the same run.
 
-    python benchmarks/bench_msgs.py [--rounds 25] [--number 20000] [--json]
+    python benchmarks/bench_msgs.py [--rounds 15] [--number 5000] [--previous REV] [--json]
 
 Headline: one JointState through `encode` then `decode` (every field checked both ways, a
 frozen message object built), against
+  - the previous codec (generated Python over orjson, before msgspec), loaded from git at
+    --previous (default: the last commit that had it; skipped if git or orjson is missing),
   - stdlib json, no checks: the same dict through a compact json.JSONEncoder and json.loads
-    (the floor: what parsing and printing alone cost), and
+    (what parsing and printing alone cost in the standard library), and
   - stdlib json + jsonschema: the same, plus validating the decoded dict with a precompiled
-    Draft202012Validator of the generated schema (skipped if jsonschema is not installed).
-Then encode and decode of every message type, and the ratio of each to the stdlib json floor
-of its dict.
+    Draft202012Validator of the schema (skipped if jsonschema is not installed).
+Then encode and decode of every message type, new and previous, with msgspec's bare encoder
+and decoder (what our checks add: encode decodes what it wrote, decode compares the bytes with
+the message's encoding to rule out a key given twice), and the ratio of decode to json.loads
+of the same bytes.
 
 The candidates run interleaved, round after round, so a busy machine slows them all alike.
 Times are per call, in microseconds, on two clocks: this process's CPU time (the figure and
@@ -19,17 +23,47 @@ the ratios; other load on the machine barely moves it) and the wall clock (which
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import platform
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 import timeit
+from pathlib import Path
+
+import msgspec
 
 from fesloop.msgs import (Activation, Channel, ControllerSwap, Diagnostics, EStop, Joint, JointReference, JointState,
                           PeriodStats, Reference, StimulatorStatus, Stimulation, decode, encode, json_schema)
 
 _COMPACT = json.JSONEncoder(separators=(",", ":"))
+PREVIOUS = "9f64ee95204cd078158717cc006f3db3513408d8"
+"""The last commit with the hand-written codec (msgs/fields.py, codec.py over orjson)."""
+
+
+def load_previous(rev: str):
+    """The previous codec's (encode, decode, types module) from git at `rev`, or the reason they
+    cannot be loaded. Its files go to a temporary package `previous_msgs`."""
+    repo = Path(__file__).resolve().parent.parent
+    package = Path(tempfile.mkdtemp(prefix="bench_msgs-")) / "previous_msgs"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    for name in ("fields", "types", "codec"):
+        try:
+            text = subprocess.run(["git", "show", f"{rev}:msgs/{name}.py"], cwd=repo, capture_output=True, text=True,
+                                  check=True).stdout
+        except (OSError, subprocess.CalledProcessError) as error:
+            return f"git show {rev}:msgs/{name}.py failed ({error})"
+        (package / f"{name}.py").write_text(text.replace("fesloop.msgs.", "previous_msgs."))
+    sys.path.insert(0, str(package.parent))
+    try:
+        codec = importlib.import_module("previous_msgs.codec")
+    except ImportError as error:  # orjson, which the previous codec parsed with
+        return f"cannot import it: {error}"
+    return codec.encode, codec.decode, importlib.import_module("previous_msgs.types")
 
 
 def sample_messages() -> list:
@@ -79,18 +113,25 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=15)
     parser.add_argument("--number", type=int, default=5000, help="calls per round")
+    parser.add_argument("--previous", default=PREVIOUS, help="git revision of the previous codec")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
 
+    previous = load_previous(args.previous)
+    skipped = previous if isinstance(previous, str) else None
     messages = sample_messages()
     state = messages[0]
     data = encode(state)
-    env = {"encode": encode, "decode": decode, "JointState": JointState, "m": state, "d": json.loads(data),
-           "b": data, "dumps": _COMPACT.encode, "loads": json.loads}
-    headline = {
-        "fesloop": "decode(JointState, encode(m))",
-        "stdlib json": "loads(dumps(d).encode())",
-    }
+    env = {"encode": encode, "decode": decode, "m": state, "d": json.loads(data), "b": data,
+           "dumps": _COMPACT.encode, "loads": json.loads, "bare_encode": msgspec.json.Encoder().encode}
+    headline = {"fesloop": "decode(JointState, encode(m))"}
+    if not skipped:
+        old_encode, old_decode, old_types = previous
+        env |= {"old_encode": old_encode, "old_decode": old_decode, "old_JointState": old_types.JointState,
+                "old_m": old_decode(old_types.JointState, data)}
+        headline["previous codec"] = "old_decode(old_JointState, old_encode(old_m))"
+    env["JointState"] = JointState
+    headline["stdlib json"] = "loads(dumps(d).encode())"
     try:
         import jsonschema
     except ImportError:
@@ -101,16 +142,25 @@ def main(argv: list[str] | None = None) -> int:
 
     per_type = {}
     for i, msg in enumerate(messages):
-        env[f"m{i}"], env[f"b{i}"], env[f"d{i}"], env[f"T{i}"] = msg, encode(msg), json.loads(encode(msg)), type(msg)
-        per_type[f"{i}.encode"] = f"encode(m{i})"
-        per_type[f"{i}.decode"] = f"decode(T{i}, b{i})"
-        per_type[f"{i}.json"] = f"loads(dumps(d{i}).encode())"
+        cls = type(msg)
+        b = encode(msg)
+        env |= {f"m{i}": msg, f"b{i}": b, f"T{i}": cls, f"bare_decode{i}": msgspec.json.Decoder(cls, strict=True).decode}
+        per_type |= {f"{i}.encode": f"encode(m{i})", f"{i}.decode": f"decode(T{i}, b{i})",
+                     f"{i}.bare_encode": f"bare_encode(m{i})", f"{i}.bare_decode": f"bare_decode{i}(b{i})",
+                     f"{i}.loads": f"loads(b{i})"}
+        if not skipped:
+            old_cls = getattr(old_types, cls.__name__)
+            env |= {f"old_m{i}": old_decode(old_cls, b), f"old_T{i}": old_cls}
+            per_type |= {f"{i}.old_encode": f"old_encode(old_m{i})", f"{i}.old_decode": f"old_decode(old_T{i}, b{i})"}
 
     head = measure(headline, env, args.rounds, args.number)
     types = measure(per_type, env, max(5, args.rounds // 2), max(500, args.number // 2))
     med = {name: statistics.median(v["cpu"]) for name, v in head.items()}
     result = {
         "python": platform.python_version(),
+        "msgspec": msgspec.__version__,
+        "previous": None if skipped else args.previous,
+        "previous_skipped": skipped,
         "rounds": args.rounds,
         "number": args.number,
         "jointstate_us": {name: {"cpu_median": med[name], "cpu_min": min(v["cpu"]),
@@ -120,27 +170,34 @@ def main(argv: list[str] | None = None) -> int:
         "per_type_us": {},
     }
     for i, msg in enumerate(messages):
-        enc, dec, floor = (statistics.median(types[f"{i}.{k}"]["cpu"]) for k in ("encode", "decode", "json"))
-        result["per_type_us"][type(msg).__name__] = {
-            "bytes": len(env[f"b{i}"]), "encode": enc, "decode": dec, "stdlib_json": floor, "ratio": (enc + dec) / floor}
+        row = {"bytes": len(env[f"b{i}"])}
+        row |= {k.split(".", 1)[1]: statistics.median(v["cpu"]) for k, v in types.items() if k.startswith(f"{i}.")}
+        row["decode / loads"] = row["decode"] / row["loads"]
+        if not skipped:
+            row["(enc+dec) / previous"] = (row["encode"] + row["decode"]) / (row["old_encode"] + row["old_decode"])
+        result["per_type_us"][type(msg).__name__] = row
 
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
-    print(f"fesloop.msgs: encode + decode of a JointState ({len(data)} B), Python {result['python']}, "
-          f"{args.rounds} interleaved rounds x {args.number} calls; us per call")
+    print(f"fesloop.msgs: encode + decode of a JointState ({len(data)} B), Python {result['python']}, msgspec "
+          f"{result['msgspec']}, {args.rounds} interleaved rounds x {args.number} calls; us per call")
+    if skipped:
+        print(f"  (previous codec skipped: {skipped})")
     print(f"  {'':<20} {'CPU median':>11} {'CPU min':>9} {'wall median':>12} {'wall min':>9}")
     for name, r in result["jointstate_us"].items():
         ratio = "" if name == "fesloop" else f"   fesloop / this = {med['fesloop'] / med[name]:.2f}x"
         print(f"  {name:<20} {r['cpu_median']:11.2f} {r['cpu_min']:9.2f} {r['wall_median']:12.2f} {r['wall_min']:9.2f}"
               f"{ratio}")
-    verdict = "under" if med["fesloop"] < 10 else "OVER"
-    print(f"  -> {med['fesloop']:.2f} us CPU per encode + decode (median; {verdict} the 10 us target); ratios use "
-          f"CPU medians")
-    print("per message type, CPU medians (us):  bytes   encode   decode   stdlib json   (enc+dec)/json")
+    print(f"  -> {med['fesloop']:.2f} us CPU per encode + decode (median); ratios use CPU medians")
+    print("per message type, CPU medians (us); bare = msgspec's encoder/decoder without our checks")
+    columns = ["encode", "decode", "bare_encode", "bare_decode", "loads", "decode / loads"]
+    if not skipped:
+        columns[2:2] = ["old_encode", "old_decode"]
+        columns.append("(enc+dec) / previous")
+    print(f"  {'':<17} {'bytes':>5} " + " ".join(f"{c:>{max(8, len(c))}}" for c in columns))
     for name, r in result["per_type_us"].items():
-        print(f"  {name:<33} {r['bytes']:5d}  {r['encode']:7.2f}  {r['decode']:7.2f}  {r['stdlib_json']:12.2f}"
-              f"   {r['ratio']:6.2f}x")
+        print(f"  {name:<17} {r['bytes']:5d} " + " ".join(f"{r[c]:{max(8, len(c))}.2f}" for c in columns))
     return 0
 
 
