@@ -118,7 +118,8 @@ def decode(cls: type[Message], data: bytes):
         data = bytes(data)
     try:
         msg = decoder.decode(data)
-    except (msgspec.DecodeError, RecursionError) as error:  # ValidationError is a DecodeError
+    # ValidationError is a DecodeError; msgspec 0.18 raises UnicodeDecodeError for a bad key
+    except (msgspec.DecodeError, UnicodeDecodeError, RecursionError) as error:
         raise _decode_error(cls, data, error) from None
     if _canonical(msg) != data:
         _refuse_duplicates(cls, data)
@@ -148,10 +149,12 @@ def _decode_error(cls: type, data: bytes, error: Exception) -> DecodeError:
             msgspec.json.decode(data)
         except msgspec.ValidationError:  # a number out of range: the field's fault after all
             pass
-        except (msgspec.DecodeError, RecursionError) as malformed:
+        except (msgspec.DecodeError, UnicodeDecodeError, RecursionError) as malformed:
             error = malformed
     if isinstance(error, RecursionError):
         return DecodeError(cls.__name__, "payload", "nested too deeply")
+    if isinstance(error, UnicodeDecodeError):
+        return DecodeError(cls.__name__, "payload", "invalid UTF-8")
     field, reason = _json_constant(data) or _where(error)
     return DecodeError(cls.__name__, field, reason)
 

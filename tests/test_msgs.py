@@ -478,6 +478,33 @@ def test_random_json_only_raises_decode_error(cls, value):
         assert M.decode(cls, M.encode(msg)) == msg
 
 
+_SPLICES = st.sampled_from([b"NaN", b"-Infinity", b"1e999", b"1" * 30, b"1.0", b"true", b"null", b'"', b"\\", b":",
+                            b",", b"{", b"}", b"[", b"]", b" ", b'\\u0000', b'\\ud800', b"\xff", b'"seq":1,',
+                            b',"tick":2', b',"angle":0.5', b',"reset":true']) | st.binary(min_size=1, max_size=6)
+
+
+def _keys_once(pairs):
+    keys = [k for k, _ in pairs]
+    assert len(keys) == len(set(keys)), f"accepted a key given twice: {keys}"
+    return dict(pairs)
+
+
+@_fuzz
+@given(msg=st.sampled_from(SAMPLES), at=st.floats(0, 1), cut=st.integers(0, 8), splice=_SPLICES)
+def test_spliced_bytes_only_raise_decode_error_and_never_pass_a_repeated_key(msg, at, cut, splice):
+    """Bytes near a valid message (a piece cut out, a token put in): a DecodeError, or a message
+    whose bytes the standard library reads with every key once, as the schema allows."""
+    data = M.encode(msg)
+    i = int(at * len(data))
+    spliced = data[:i] + splice + data[i + cut:]
+    back = _decodes_or_rejects(type(msg), spliced)
+    event("decoded" if back is not None else "rejected")
+    if back is not None:
+        value = json.loads(spliced.decode("utf-8"), object_pairs_hook=_keys_once)
+        _validator(type(msg)).validate(value)
+        assert M.decode(type(msg), M.encode(back)) == back
+
+
 @st.composite
 def mutated(draw):
     """A valid encoded message with one field replaced by random JSON, deleted, or one added."""
