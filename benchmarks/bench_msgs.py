@@ -144,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     for i, msg in enumerate(messages):
         cls = type(msg)
         b = encode(msg)
-        env |= {f"m{i}": msg, f"b{i}": b, f"T{i}": cls, f"bare_decode{i}": msgspec.json.Decoder(cls, strict=True).decode}
+        env |= {f"m{i}": msg, f"b{i}": b, f"T{i}": cls,
+                f"bare_decode{i}": msgspec.json.Decoder(cls, strict=True).decode}
         per_type |= {f"{i}.encode": f"encode(m{i})", f"{i}.decode": f"decode(T{i}, b{i})",
                      f"{i}.bare_encode": f"bare_encode(m{i})", f"{i}.bare_decode": f"bare_decode{i}(b{i})",
                      f"{i}.loads": f"loads(b{i})"}

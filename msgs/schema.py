@@ -6,9 +6,10 @@ every field with its description and unit:
     writer.register_schema(schema_name(JointState), SCHEMA_ENCODING, schema_bytes(JointState))
     writer.register_channel(topic(JointState), MESSAGE_ENCODING, schema_id)
 
-The schema accepts what `fesloop.msgs.codec.decode` accepts, with two differences JSON Schema
-cannot express: the decoder also rejects 1.0 for an integer and a key given twice. Nested
-objects are written inline (msgspec's $defs and $ref resolved), which every JSON Schema
+The schema accepts what `fesloop.msgs.codec.decode` accepts, with three differences JSON Schema
+cannot express: the decoder also rejects 1.0 for an integer, a key given twice and a lone
+surrogate escape in a string (a backslash-u d800 alone: no character; msgspec refuses it).
+Nested objects are written inline (msgspec's $defs and $ref resolved), which every JSON Schema
 reader handles; the field's description replaces the nested type's own.
 """
 

@@ -390,7 +390,8 @@ PREVIOUS_CODEC = [
 ]
 
 
-@pytest.mark.parametrize("data, msg", PREVIOUS_CODEC, ids=lambda v: type(v).__name__ if isinstance(v, M.Message) else None)
+@pytest.mark.parametrize("data, msg", PREVIOUS_CODEC,
+                         ids=lambda v: type(v).__name__ if isinstance(v, M.Message) else None)
 def test_what_the_previous_codec_wrote_still_decodes(data, msg):
     assert M.decode(type(msg), data) == msg
     assert json.loads(M.encode(msg)) == json.loads(data)  # the same JSON, written the new way
@@ -417,7 +418,7 @@ def test_an_integer_too_long_for_any_field_is_out_of_range():
     # JSON allows it (the stdlib's 4300-digit limit is its own); msgspec names the field
     with pytest.raises(M.DecodeError, match=r"JointState\.seq: integer value out of range"):
         M.decode(M.JointState, b'{"seq":' + b"1" * 5000 + b"}")
-    with pytest.raises(M.DecodeError, match=r"Joint\w*\.hip\.angle: number out of range"):
+    with pytest.raises(M.DecodeError, match=r"JointState\.hip\.angle: number out of range"):
         M.decode(M.JointState, M.encode(SAMPLES[0]).replace(b'"angle":0.1', b'"angle":' + b"1" * 5000))
 
 
@@ -648,14 +649,15 @@ def test_unknown_keys_and_bad_namespaces():
 # --- speed ---------------------------------------------------------------------------------
 
 def test_encode_decode_is_fast_enough():
-    """A generous bound (10x the target of a microsecond each); benchmarks/bench_msgs.py measures it."""
+    """A generous bound (10x the target of a microsecond each), in CPU time, which other load on
+    the machine barely moves; benchmarks/bench_msgs.py measures the real figure."""
     msg, n = SAMPLES[0], 3000
     for _ in range(300):
         M.decode(M.JointState, M.encode(msg))
     best = math.inf
     for _ in range(5):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(n):
             M.decode(M.JointState, M.encode(msg))
-        best = min(best, (time.perf_counter() - t0) / n)
-    assert best < 20e-6, f"{best * 1e6:.1f} us per encode + decode"
+        best = min(best, (time.process_time() - t0) / n)
+    assert best < 20e-6, f"{best * 1e6:.1f} us CPU per encode + decode"
