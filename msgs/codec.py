@@ -15,9 +15,10 @@ built from the declarations in `fesloop.msgs.types`; the field path of an error 
 
 A key given twice: msgspec checks every occurrence and keeps the last, as Python's json and
 JavaScript's JSON.parse do; a reader that keeps the first would see another message. So it is
-refused here too, at no cost for what `encode` writes: bytes equal to the encoding of the
-message they decoded to have no key twice, and other bytes (another writer, whitespace, an
-older version's float format) are searched for a repeated key with the standard library.
+refused here too, cheaply for what `encode` writes: the decoded message is encoded again
+(about 0.4 us), and bytes equal to that have no key twice; other bytes (another writer,
+whitespace, an older version's float format) are searched for a repeated key with the
+standard library (a few us).
 
 Encoding checks the same rules by decoding what it wrote with the same decoder, and refuses a
 message that would not decode (`EncodeError` naming the field), so a NaN or an out-of-range
