@@ -20,9 +20,10 @@ it leaves) set. How each input is read is the node's choice (`LoopNode.answers`,
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass
+
+from msgspec.structs import replace
 
 from fesloop.msgs.codec import encode
 from fesloop.msgs.topics import TOPICS
@@ -70,16 +71,9 @@ def peers_of(node: str, recorder: bool = True) -> tuple[str, ...]:
                  and any(cls in PORTS[name].inputs for cls in outputs))
 
 
-# messages are immutable: a stamped one is a copy (dataclasses or msgspec Structs, whichever msgs defines)
-if dataclasses.is_dataclass(Message):
-    _replace = dataclasses.replace
-else:  # pragma: no cover - the msgspec form of the messages
-    from msgspec.structs import replace as _replace
-
-
 def stamped(message: Message, seq: int, stamp_ns: int) -> Message:
-    """`message` with `seq` and `stamp_ns` set."""
-    return _replace(message, seq=seq, stamp_ns=stamp_ns)
+    """`message` with `seq` and `stamp_ns` set (messages are immutable: a copy)."""
+    return replace(message, seq=seq, stamp_ns=stamp_ns)
 
 
 class Outlet:
