@@ -32,6 +32,7 @@ class Plant:
         self._quantum = math.radians(quantisation_deg)
         self._rng = np.random.default_rng(seed)
         self._previous: tuple[float, float] | None = None
+        self._state = self.leg.state  # the truth now (what `advance` returns: not computed twice)
 
     @property
     def ideal_sensor(self) -> bool:
@@ -39,7 +40,7 @@ class Plant:
 
     def measure(self) -> JointSample:
         """The goniometer's reading of the current state (rad, rad/s)."""
-        state = self.leg.state
+        state = self._state
         if self.ideal_sensor:
             return JointSample(state.hip_angle, state.knee_angle, state.hip_velocity, state.knee_velocity)
         hip, knee = state.hip_angle, state.knee_angle
@@ -57,4 +58,4 @@ class Plant:
 
     def advance(self, levels) -> None:
         """Hold the stimulation levels (MUSCLES order, [0, 1]) for one period."""
-        self.leg.advance(levels, self.period_s)
+        self._state = self.leg.advance(levels, self.period_s)
