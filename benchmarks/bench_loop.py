@@ -24,11 +24,12 @@ sessions' default, 50), else the normal scheduler with the short slice the nodes
 Prints every figure with its ratio to the floor measured in the same run, and the machine's
 load average when it was measured (the machine may be shared).
 
-Measured here (2 shared cores, SCHED_FIFO 50, load 6-17 from other work: ratios, not absolute
-figures): lockstep without the recorder 1440 ticks/s = 0.40x the ring's 3635 round trips/s
-with the old codec, 1645 = 0.45x the ring's 3641 with the msgspec messages (3000 ticks);
-realtime 60 s with the recorder: 500 Hz 39 late of 30001 (0.13 %), 1 kHz 4.9 % late with
-period deviation p99 141 us, 100 Hz latency p99 1588 us = 8.6x the ping-pong's p99. What bounds
+Measured here (2 shared cores, SCHED_FIFO 50, load 6.5-7.8 from other work: read the ratios,
+not the absolute figures), msgspec messages, one run: lockstep without the recorder 1663
+ticks/s = 0.44x the ring's 3824 round trips/s (0.40x with the old codec, in a run at load 13);
+realtime 60 s with the recorder: 100 Hz 4 late of 6001, latency p99 1411 us = 5.7x the
+ping-pong's p99 of 250 us; 500 Hz 95 late of 30001 (0.32 %; 39 in another run); 1 kHz 15 %
+late (4.9 % in another run), period deviation p99 194 us. What bounds
 them is the steps' own work on the critical path, which the bare ring does not do: one tick's
 plant step (the leg's integration) about 35 us, the controller's about 45 us and the
 stimulator's about 20 us in-process, plus decode and encode at each hop and the thread hand-offs
