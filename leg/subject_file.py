@@ -17,21 +17,93 @@ Every mistake raises `UserError` naming the file, the key and what was expected.
 
 from __future__ import annotations
 
-import difflib
-import math
-import tomllib
 from pathlib import Path
+from typing import Annotated
 
-from fesloop.errors import UserError
+import msgspec
+from msgspec import Meta
+
 from fesloop.leg import effects as effect_registry
 from fesloop.leg.parameters import (JOINTS, MUSCLES, EffectConfig, Muscle, Muscles, Passive,
                                     PassiveJoint, Segment, Subject)
+from fesloop.schema import Table, invalid, number, parse, read_toml
 
-__all__ = ["load_subject", "parse_subject", "dump_subject", "save_subject", "default_subject_path"]
+__all__ = ["load_subject", "parse_subject", "dump_subject", "save_subject", "default_subject_path",
+           "SubjectTable"]
 
 _SEGMENT_KEYS = ("mass", "length", "com", "inertia")
-_PASSIVE_KEYS = ("stiffness", "viscosity")
-_MUSCLE_KEYS = ("natural_frequency", "delay", "torque_angle", "torque_velocity")
+Finite = number()
+
+
+class SegmentTable(Table):
+    """[thigh] or [shank] (Eq. 5)."""
+
+    mass: number(gt=0, unit="kg")
+    length: number(gt=0, unit="m", doc="joint to joint")
+    com: number(ge=0, unit="m", doc="from the proximal joint to the centre of mass, at most length")
+    inertia: number(ge=0, unit="kg m^2", doc="about the centre of mass")
+
+    def __post_init__(self):
+        if self.com > self.length:
+            raise invalid("com", f"a number in [0, length = {self.length}] (m)", self.com)
+        if self.com == 0.0 and self.inertia == 0.0:
+            # m d^2 + J = 0: no inertia about the joint, the mass matrix of Eq. 5 is singular
+            raise invalid("inertia", "a number > 0 when com = 0 (else Eq. 5's mass matrix is singular)",
+                          self.inertia)
+
+
+class PassiveJointTable(Table):
+    """[passive.<joint>] (Eq. 7)."""
+
+    stiffness: tuple[Finite, Finite, Finite, Finite, Finite, Finite]   # c1..c6
+    viscosity: number(ge=0, unit="N m s/rad")
+
+
+class PassiveTable(Table):
+    hip: PassiveJointTable
+    knee: PassiveJointTable
+
+
+class MuscleTable(Table):
+    """[muscles.<muscle>] (Eq. 2-4)."""
+
+    natural_frequency: number(gt=0, unit="rad/s")
+    delay: number(ge=0, le=1, unit="s")
+    torque_angle: tuple[Finite, Finite, Finite]       # a0, a1, a2
+    torque_velocity: tuple[Finite, Finite]            # b1, b2
+
+    def __post_init__(self):
+        if self.torque_velocity[1] < 1.0:
+            # Eq. 4 caps g at b2, and g must be 1 when isometric (G = 1 at omega = 0)
+            raise invalid("torque_velocity[1]", "b2 >= 1 (g = 1 when isometric, Eq. 4)", self.torque_velocity[1])
+
+
+MusclesTable = msgspec.defstruct("MusclesTable", [(muscle, MuscleTable) for muscle in MUSCLES], bases=(Table,),
+                                 frozen=True, forbid_unknown_fields=True, kw_only=True)
+
+
+def _effect_table(spec) -> type:
+    """The table of one effect, declared from its `EffectSpec` (bounds, unit, default)."""
+    return msgspec.defstruct(f"{spec.name}_table", [
+        (p.name, number(ge=p.lower, le=p.upper, unit=p.unit, doc=p.doc), p.default) for p in spec.parameters],
+        bases=(Table,), frozen=True, forbid_unknown_fields=True, kw_only=True)
+
+
+EffectsTable = msgspec.defstruct("EffectsTable", [
+    (name, _effect_table(spec) | None, None) for name, spec in effect_registry.EFFECTS.items()],
+    bases=(Table,), frozen=True, forbid_unknown_fields=True, kw_only=True)
+
+
+class SubjectTable(Table):
+    """A whole subject file."""
+
+    name: Annotated[str, Meta(pattern=r"\S", extra={"expected": "a non-empty string"})]
+    gravity: number(ge=0, unit="m/s^2")
+    thigh: SegmentTable
+    shank: SegmentTable
+    passive: PassiveTable
+    muscles: MusclesTable
+    effects: EffectsTable = EffectsTable()
 
 
 def default_subject_path() -> Path:
@@ -44,174 +116,32 @@ def default_subject_path() -> Path:
 def load_subject(path: str | Path) -> Subject:
     """Read and validate a subject file. ``"default"`` names the shipped default subject."""
     path = default_subject_path() if str(path) == "default" else Path(path)
-    try:
-        # utf-8-sig: a byte-order mark (Windows editors add one) is not part of the TOML
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise UserError(f"{path}: subject file not found") from None
-    except UnicodeDecodeError as error:
-        raise UserError(f"{path}: not a UTF-8 text file (byte {error.start}: {error.reason})") from None
-    except OSError as error:
-        raise UserError(f"{path}: cannot read subject file ({error.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise UserError(f"{path}: not valid TOML ({error})") from None
+    data, _ = read_toml(path, "subject file")
     return parse_subject(data, source=str(path))
-
-
-class _Checker:
-    """Walks a parsed TOML table and reports the first problem with its full key."""
-
-    def __init__(self, source: str):
-        self.source = source
-
-    def fail(self, key: str, expected: str, got=None) -> UserError:
-        shown = "" if got is None else f", got {got!r}"
-        return UserError(f"{self.source}: {key}: expected {expected}{shown}")
-
-    def table(self, data: dict, key: str, parent: str = "") -> dict:
-        full = f"{parent}.{key}" if parent else key
-        if key not in data:
-            raise UserError(f"{self.source}: missing table [{full}]")
-        value = data[key]
-        if not isinstance(value, dict):
-            raise self.fail(full, "a table", value)
-        return value
-
-    def exact_keys(self, table: dict, keys, where: str) -> None:
-        # unknown keys first: a misspelt key is reported as itself, not as the key it misses
-        for key in table:
-            if key not in keys:
-                full = f"{where}.{key}" if where else key
-                close = difflib.get_close_matches(str(key), keys, n=1)
-                hint = f"did you mean {close[0]}? " if close else ""
-                raise UserError(f"{self.source}: unknown key {full} ({hint}expected one of: {', '.join(keys)})")
-        for key in keys:
-            if key not in table:
-                raise UserError(f"{self.source}: missing key {where}.{key}" if where else
-                                f"{self.source}: missing key {key}")
-
-    def number(self, table: dict, key: str, where: str, *, low=-math.inf, high=math.inf,
-               low_open=False, rule="a number") -> float:
-        full = f"{where}.{key}" if where else key
-        value = table[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(full, rule, value)
-        value = float(value)
-        if not math.isfinite(value):
-            raise self.fail(full, "a finite " + rule.removeprefix("a "), value)
-        if value < low or value > high or (low_open and value == low):
-            raise self.fail(full, rule, value)
-        return value
-
-    def numbers(self, table: dict, key: str, where: str, count: int) -> tuple[float, ...]:
-        full = f"{where}.{key}"
-        value = table[key]
-        if not isinstance(value, list) or len(value) != count:
-            raise self.fail(full, f"a list of {count} numbers", value)
-        out = []
-        for index, item in enumerate(value):
-            if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(float(item)):
-                raise self.fail(f"{full}[{index}]", "a finite number", item)
-            out.append(float(item))
-        return tuple(out)
 
 
 def parse_subject(data: dict, source: str = "<subject>") -> Subject:
     """Build a `Subject` from a parsed TOML mapping, checking every key and value."""
-    check = _Checker(source)
-    top_keys = ("name", "gravity", "thigh", "shank", "passive", "muscles", "effects")
-    for key in data:
-        if key not in top_keys:
-            close = difflib.get_close_matches(str(key), top_keys, n=1)
-            hint = f"did you mean {close[0]}? " if close else ""
-            raise UserError(f"{source}: unknown key {key} ({hint}expected one of: {', '.join(top_keys)})")
-    for key in ("name", "gravity"):
-        if key not in data:
-            raise UserError(f"{source}: missing key {key}")
-    name = data["name"]
-    if not isinstance(name, str) or not name.strip():
-        raise check.fail("name", "a non-empty string", name)
-    gravity = check.number(data, "gravity", "", low=0.0, rule="a number >= 0 (m/s^2)")
+    table = parse(SubjectTable, data, source=source)
 
-    segments = {}
-    for segment_name in ("thigh", "shank"):
-        table = check.table(data, segment_name)
-        check.exact_keys(table, _SEGMENT_KEYS, segment_name)
-        mass = check.number(table, "mass", segment_name, low=0.0, low_open=True, rule="a number > 0 (kg)")
-        length = check.number(table, "length", segment_name, low=0.0, low_open=True, rule="a number > 0 (m)")
-        com = check.number(table, "com", segment_name, low=0.0, high=length,
-                           rule=f"a number in [0, length = {length}] (m)")
-        inertia = check.number(table, "inertia", segment_name, low=0.0, rule="a number >= 0 (kg m^2)")
-        if com == 0.0 and inertia == 0.0:
-            # m d^2 + J = 0: no inertia about the joint, the mass matrix of Eq. 5 is singular
-            raise check.fail(f"{segment_name}.inertia", "a number > 0 when com = 0 (else Eq. 5's mass "
-                             "matrix is singular)", inertia)
-        segments[segment_name] = Segment(mass, length, com, inertia)
+    def segment(t: SegmentTable) -> Segment:
+        return Segment(t.mass, t.length, t.com, t.inertia)
 
-    passive_table = check.table(data, "passive")
-    check.exact_keys(passive_table, JOINTS, "passive")
-    joints = {}
-    for joint in JOINTS:
-        where = f"passive.{joint}"
-        table = check.table(passive_table, joint, "passive")
-        check.exact_keys(table, _PASSIVE_KEYS, where)
-        stiffness = check.numbers(table, "stiffness", where, 6)
-        viscosity = check.number(table, "viscosity", where, low=0.0, rule="a number >= 0 (N m s/rad)")
-        joints[joint] = PassiveJoint(stiffness, viscosity)
-
-    muscles_table = check.table(data, "muscles")
-    check.exact_keys(muscles_table, MUSCLES, "muscles")
-    muscles = {}
-    for muscle in MUSCLES:
-        where = f"muscles.{muscle}"
-        table = check.table(muscles_table, muscle, "muscles")
-        check.exact_keys(table, _MUSCLE_KEYS, where)
-        natural_frequency = check.number(table, "natural_frequency", where, low=0.0, low_open=True,
-                                         rule="a number > 0 (rad/s)")
-        delay = check.number(table, "delay", where, low=0.0, high=1.0, rule="a number in [0, 1] (s)")
-        torque_angle = check.numbers(table, "torque_angle", where, 3)
-        torque_velocity = check.numbers(table, "torque_velocity", where, 2)
-        if torque_velocity[1] < 1.0:
-            # Eq. 4 caps g at b2, and g must be 1 when isometric (G = 1 at omega = 0)
-            raise check.fail(f"{where}.torque_velocity[1]", "b2 >= 1 (g = 1 when isometric, Eq. 4)",
-                             torque_velocity[1])
-        muscles[muscle] = Muscle(natural_frequency, delay, torque_angle, torque_velocity)
-
+    muscles = {m: getattr(table.muscles, m) for m in MUSCLES}
     effects = []
-    effects_table = data.get("effects", {})
-    if not isinstance(effects_table, dict):
-        raise check.fail("effects", "a table of [effects.<name>] tables", effects_table)
-    for effect_name, table in effects_table.items():
-        where = f"effects.{effect_name}"
-        if effect_name not in effect_registry.EFFECTS:
-            raise UserError(f"{source}: unknown effect [{where}] (known: "
-                            f"{', '.join(sorted(effect_registry.EFFECTS))})")
-        if not isinstance(table, dict):
-            raise check.fail(where, "a table", table)
-        spec = effect_registry.EFFECTS[effect_name]
-        names = tuple(p.name for p in spec.parameters)
-        for key in table:
-            if key not in names:
-                raise UserError(f"{source}: unknown key {where}.{key} (expected one of: {', '.join(names)})")
-        params = []
-        for parameter in spec.parameters:
-            if parameter.name in table:
-                value = check.number(table, parameter.name, where, low=parameter.lower, high=parameter.upper,
-                                     rule=f"a number in [{parameter.lower}, {parameter.upper}] ({parameter.unit})")
-            else:
-                value = parameter.default
-            params.append((parameter.name, value))
-        effects.append(EffectConfig(effect_name, tuple(params)))
-
+    for name in data.get("effects", {}):      # in the file's order, which the integrator keeps
+        params = getattr(table.effects, name)
+        effects.append(EffectConfig(name, tuple((p.name, getattr(params, p.name))
+                                                for p in effect_registry.EFFECTS[name].parameters)))
     return Subject(
-        name=name,
-        gravity=gravity,
-        thigh=segments["thigh"],
-        shank=segments["shank"],
-        passive=Passive(**joints),
-        muscles=Muscles(**muscles),
+        name=table.name,
+        gravity=table.gravity,
+        thigh=segment(table.thigh),
+        shank=segment(table.shank),
+        passive=Passive(**{j: PassiveJoint(getattr(table.passive, j).stiffness, getattr(table.passive, j).viscosity)
+                           for j in JOINTS}),
+        muscles=Muscles(**{m: Muscle(t.natural_frequency, t.delay, t.torque_angle, t.torque_velocity)
+                           for m, t in muscles.items()}),
         effects=tuple(effects),
     )
 

@@ -9,21 +9,21 @@ isometric, which holds only for b2 >= 1, so a subject file with b2 < 1 is now re
 used to be accepted and silently scaled the isometric torque of Eq. 3 by b2). A segment with
 com = 0 and inertia = 0 makes Eq. 5's mass matrix singular and is rejected too.
 
-Each case is its own test, but the CLI runs (about a second each, mostly start-up) are started
-together, a few at a time, by one module fixture, so that these tests take seconds, not a minute.
+Each case runs the CLI in-process (`fesloop.cli.main`, the function the console script calls),
+so that a case costs milliseconds, not a second of interpreter start-up; a few cases at the end
+run the real console script to prove its exit status and its stderr.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import tomllib
-from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
 from conftest import REPO, run_cli
+from fesloop.cli import main
 
 DEFAULT_SUBJECT = REPO / "subjects" / "default.toml"
 
@@ -180,47 +180,33 @@ OTHER_CASES = {
 }
 
 
-@pytest.fixture(scope="module")
-def outcomes(tmp_path_factory):
-    """Writes every bad file and runs the CLI on each: {(kind, case): (bad file, result)}."""
-    folder = tmp_path_factory.mktemp("bad_input")
+def _bad_subject(folder, case):
+    change, _ = SUBJECT_CASES[case]
+    data = _default_data()
+    change(data)
+    path = folder / f"{case}.toml"
+    path.write_text(_toml(data), encoding="utf-8")
+    return path
+
+
+def _good_trial(folder):
     good = folder / "good.csv"
     good.write_text(GOOD_TRIAL, encoding="utf-8")
-    jobs = {}
-    for case, (change, _) in SUBJECT_CASES.items():
-        data = _default_data()
-        change(data)
-        path = folder / f"{case}.toml"
-        path.write_text(_toml(data), encoding="utf-8")
-        jobs["subject", case] = path, ["--model", path, "--trial", good]
-    for case, (content, _) in SUBJECT_TEXT_CASES.items():
-        path = folder / f"{case}.toml"
-        path.write_bytes(content)
-        jobs["subject-text", case] = path, ["--model", path, "--trial", good]
-    for case, (text, _) in TRIAL_CASES.items():
-        path = folder / f"{case}.csv"
-        path.write_text(text, encoding="utf-8")
-        jobs["trial", case] = path, ["--model", "default", "--trial", path]
-    for case, (name, content, arguments, _) in OTHER_CASES.items():
-        path = folder / name
-        if content is not None:
-            path.write_bytes(content)
-        jobs["other", case] = path, arguments(path, good)
-    with ThreadPoolExecutor(max_workers=2 * (os.cpu_count() or 1)) as pool:
-        futures = {key: pool.submit(run_cli, "simulate", *arguments) for key, (_, arguments) in jobs.items()}
-        return {key: (jobs[key][0], future.result()) for key, future in futures.items()}
+    return good
 
 
-def _assert_one_line_user_error(outcome, names):
-    path, result = outcome
-    assert result.returncode == 2, (result.returncode, result.stderr)
-    assert "Traceback" not in result.stderr and "Traceback" not in result.stdout
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    message = lines[0]
-    assert str(path) in message, message
+def assert_one_line_user_error(capsys, arguments, path, names):
+    """`fesloop <arguments>` in-process: exit 2, one line on stderr naming `path` and `names`."""
+    code = main([str(a) for a in arguments])
+    out, err = capsys.readouterr()
+    assert code == 2, (code, err)
+    assert "Traceback" not in err and "Traceback" not in out
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert str(path) in lines[0], lines[0]
     for name in names:
-        assert name in message, f"{name!r} not in {message!r}"
+        assert name in lines[0], f"{name!r} not in {lines[0]!r}"
+    return lines[0]
 
 
 def test_the_unchanged_files_simulate(tmp_path):
@@ -239,23 +225,64 @@ def test_the_unchanged_files_simulate(tmp_path):
 
 
 @pytest.mark.parametrize("case", SUBJECT_CASES, ids=list(SUBJECT_CASES))
-def test_bad_subject_file(outcomes, case):
-    _assert_one_line_user_error(outcomes["subject", case], SUBJECT_CASES[case][1])
+def test_bad_subject_file(tmp_path, capsys, case):
+    path = _bad_subject(tmp_path, case)
+    assert_one_line_user_error(capsys, ["simulate", "--model", path, "--trial", _good_trial(tmp_path)], path,
+                               SUBJECT_CASES[case][1])
+
+
+def test_a_misspelt_key_is_named_with_the_key_it_resembles(tmp_path, capsys):
+    path = _bad_subject(tmp_path, "misspelt-key")
+    line = assert_one_line_user_error(capsys, ["simulate", "--model", path, "--trial", _good_trial(tmp_path)],
+                                      path, [])
+    assert line.endswith(f"{path}: muscles.knee_extensor.dealy: expected one of natural_frequency, delay, "
+                         "torque_angle, torque_velocity, got an unknown key (did you mean delay?)"), line
 
 
 @pytest.mark.parametrize("case", SUBJECT_TEXT_CASES, ids=list(SUBJECT_TEXT_CASES))
-def test_unreadable_subject_file(outcomes, case):
-    _assert_one_line_user_error(outcomes["subject-text", case], SUBJECT_TEXT_CASES[case][1])
+def test_unreadable_subject_file(tmp_path, capsys, case):
+    content, names = SUBJECT_TEXT_CASES[case]
+    path = tmp_path / f"{case}.toml"
+    path.write_bytes(content)
+    assert_one_line_user_error(capsys, ["simulate", "--model", path, "--trial", _good_trial(tmp_path)], path, names)
 
 
 @pytest.mark.parametrize("case", TRIAL_CASES, ids=list(TRIAL_CASES))
-def test_bad_trial_file(outcomes, case):
-    _assert_one_line_user_error(outcomes["trial", case], TRIAL_CASES[case][1])
+def test_bad_trial_file(tmp_path, capsys, case):
+    text, names = TRIAL_CASES[case]
+    path = tmp_path / f"{case}.csv"
+    path.write_text(text, encoding="utf-8")
+    assert_one_line_user_error(capsys, ["simulate", "--model", "default", "--trial", path], path, names)
 
 
 @pytest.mark.parametrize("case", OTHER_CASES, ids=list(OTHER_CASES))
-def test_missing_or_unreadable_file(outcomes, case):
-    _assert_one_line_user_error(outcomes["other", case], OTHER_CASES[case][3])
+def test_missing_or_unreadable_file(tmp_path, capsys, case):
+    name, content, arguments, names = OTHER_CASES[case]
+    path = tmp_path / name
+    if content is not None:
+        path.write_bytes(content)
+    assert_one_line_user_error(capsys, ["simulate", *arguments(path, _good_trial(tmp_path))], path, names)
+
+
+@pytest.mark.parametrize("kind, case", [("subject", "misspelt-key"), ("subject", "nan-in-list"),
+                                        ("trial", "non-numeric-cell")])
+def test_the_console_script_exits_2_with_one_line(tmp_path, kind, case):
+    """The real console script, a fresh interpreter: exit status 2 and one line, no traceback."""
+    good = _good_trial(tmp_path)
+    if kind == "subject":
+        path, names = _bad_subject(tmp_path, case), SUBJECT_CASES[case][1]
+        arguments = ["--model", path, "--trial", good]
+    else:
+        text, names = TRIAL_CASES[case]
+        path = tmp_path / f"{case}.csv"
+        path.write_text(text, encoding="utf-8")
+        arguments = ["--trial", path]
+    result = run_cli("simulate", *arguments)
+    assert result.returncode == 2, (result.returncode, result.stderr)
+    assert "Traceback" not in result.stderr and "Traceback" not in result.stdout
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(path) in lines[0], result.stderr
+    assert all(name in lines[0] for name in names), lines[0]
 
 
 def test_trial_file_with_a_byte_order_mark_is_read(tmp_path):
