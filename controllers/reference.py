@@ -52,12 +52,16 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from typing import Annotated, Literal, Union
+
+from msgspec import Meta
+
 from fesloop.controllers.base import ReferenceSample
 from fesloop.errors import UserError
-from fesloop.tomlcheck import Table
+from fesloop.schema import Table, invalid, number, parse
 
 __all__ = ["JointProfile", "FileProfile", "Reference", "build_reference", "load_file_profile", "attach_trajectory",
-           "PROFILE_TYPES", "CLOSED_CYCLE_RAD"]
+           "PROFILE_TYPES", "CLOSED_CYCLE_RAD", "ReferenceTable"]
 
 PROFILE_TYPES = ("constant", "step", "sine", "ramp", "file")
 CLOSED_CYCLE_RAD = math.radians(0.5)
@@ -240,56 +244,90 @@ def _read_columns(path: Path, joint: str, where: str) -> tuple[list[float], list
     return time, angle
 
 
-def _file_profile(table: Table, joint: str, base: Path) -> FileProfile:
-    raw = table.string("path")
-    if not raw.strip():
-        raise table.error("path", "a CSV file name", raw)
-    path = Path(raw).expanduser()
-    path = path if path.is_absolute() else base / path
-    period = table.number("period_s", low=0.0, low_open=True, unit="s") if table.has("period_s") else None
-    repeat = table.boolean("repeat", False)
-    start = table.number("start_s", 0.0, low=0.0, unit="s")
-    return load_file_profile(path, joint, period_s=period, repeat=repeat, start_s=start,
-                             label=f"{table.source}: {table.key('path')}")
+# --- the [reference] table: one declaration per profile type -------------------------------------
+Angle = number(ge=-180, le=180, unit="deg")
+Time = number(ge=0, unit="s")
 
 
-def _profile(table: Table, hold: float, joint: str, base: Path) -> JointProfile | FileProfile:
-    if not table.data:
+class Constant(Table, frozen=True, tag_field="type", tag="constant"):
+    angle_deg: Angle
+
+
+class Step(Table, frozen=True, tag_field="type", tag="step"):
+    initial_deg: Angle
+    final_deg: Angle
+    at_s: Time
+
+
+class Sine(Table, frozen=True, tag_field="type", tag="sine"):
+    min_deg: Angle
+    max_deg: Angle
+    frequency_hz: number(gt=0, le=20, unit="Hz")
+    start: Literal["min", "max"] = "min"
+
+    def __post_init__(self):
+        if self.max_deg < self.min_deg:
+            raise invalid("max_deg", f">= min_deg ({self.min_deg:g})", self.max_deg)
+
+
+class Ramp(Table, frozen=True, tag_field="type", tag="ramp"):
+    from_deg: Angle
+    to_deg: Angle
+    start_s: Time
+    duration_s: number(gt=0, unit="s")
+
+
+class File(Table, frozen=True, tag_field="type", tag="file"):
+    path: Annotated[str, Meta(pattern=r"\S", extra={"expected": "a CSV file name"})]
+    period_s: Union[number(gt=0, unit="s"), None] = None
+    repeat: bool = False
+    start_s: Time = 0.0
+
+
+Profile = Union[Constant, Step, Sine, Ramp, File]
+
+
+class ReferenceTable(Table, frozen=True):
+    """[reference]: [reference.hip] and [reference.knee], each absent = hold the initial angle."""
+
+    hip: Union[Profile, None] = None
+    knee: Union[Profile, None] = None
+
+
+def _profile(table, hold: float, joint: str, base: Path, source: str) -> JointProfile | FileProfile:
+    rad = math.radians
+    if table is None:
         return JointProfile("constant", hold)
-    kind = table.string("type", choices=PROFILE_TYPES)
-    angle = lambda key: math.radians(table.number(key, low=-180.0, high=180.0, unit="deg"))  # noqa: E731
-    if kind == "constant":
-        profile = JointProfile(kind, angle("angle_deg"))
-    elif kind == "step":
-        profile = JointProfile(kind, angle("initial_deg"), angle("final_deg"), table.number("at_s", low=0.0, unit="s"))
-    elif kind == "sine":
-        low, high = angle("min_deg"), angle("max_deg")
-        if high < low:
-            raise table.error("max_deg", f">= min_deg ({math.degrees(low):g})", math.degrees(high))
-        frequency = table.number("frequency_hz", low=0.0, low_open=True, high=20.0, unit="Hz")
-        sign = 1.0 if table.string("start", "min", choices=("min", "max")) == "min" else -1.0
-        profile = JointProfile(kind, low, high, 0.0, frequency, sign)
-    elif kind == "file":
-        profile = _file_profile(table, joint, base)
-    else:
-        profile = JointProfile(kind, angle("from_deg"), angle("to_deg"), table.number("start_s", low=0.0, unit="s"),
-                               table.number("duration_s", low=0.0, low_open=True, unit="s"))
-    table.finish()
-    return profile
+    if isinstance(table, Constant):
+        return JointProfile("constant", rad(table.angle_deg))
+    if isinstance(table, Step):
+        return JointProfile("step", rad(table.initial_deg), rad(table.final_deg), table.at_s)
+    if isinstance(table, Sine):
+        return JointProfile("sine", rad(table.min_deg), rad(table.max_deg), 0.0, table.frequency_hz,
+                            1.0 if table.start == "min" else -1.0)
+    if isinstance(table, Ramp):
+        return JointProfile("ramp", rad(table.from_deg), rad(table.to_deg), table.start_s, table.duration_s)
+    path = Path(table.path).expanduser()
+    return load_file_profile(path if path.is_absolute() else base / path, joint, period_s=table.period_s,
+                             repeat=table.repeat, start_s=table.start_s, label=f"{source}: reference.{joint}.path")
 
 
-def build_reference(table: Table, hold_hip: float = 0.0, hold_knee: float = 0.0, *,
-                    base: str | Path | None = None) -> Reference:
+def parse_reference(table: dict, *, source: str = "<config>") -> ReferenceTable:
+    """The checked [reference] table; an empty joint table holds, as an absent one does."""
+    if isinstance(table, dict):
+        table = {joint: value for joint, value in table.items() if not (joint in ("hip", "knee") and value == {})}
+    return parse(ReferenceTable, table, source=source, table="reference")
+
+
+def build_reference(table: ReferenceTable | dict, hold_hip: float = 0.0, hold_knee: float = 0.0, *,
+                    base: str | Path | None = None, source: str = "<config>") -> Reference:
     """The session's reference from its ``[reference]`` table; hold_* (rad) for absent joints.
 
-    base: the directory relative file paths resolve against; default: the directory of the
-    file the table came from (``table.source``, the session config), else the current one.
+    base: the directory relative file paths resolve against (the session config's), default the
+    current one; source: the file the table came from, for messages.
     """
-    if base is None:
-        source = Path(table.source)
-        base = source.resolve().parent if source.is_file() else Path.cwd()
-    base = Path(base)
-    reference = Reference(hip=_profile(table.table("hip"), hold_hip, "hip", base),
-                          knee=_profile(table.table("knee"), hold_knee, "knee", base))
-    table.finish()
-    return reference
+    if not isinstance(table, ReferenceTable):
+        table = parse_reference(table, source=source)
+    base = Path.cwd() if base is None else Path(base)
+    return Reference(hip=_profile(table.hip, hold_hip, "hip", base, source),
+                     knee=_profile(table.knee, hold_knee, "knee", base, source))

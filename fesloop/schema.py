@@ -128,7 +128,8 @@ def _user_error(text: str, info, data, source: str, table: str) -> UserError:
         if found:
             key = path + (found[1],)
             if build == "unknown":
-                return unknown_key(source, _join(table, key), _field_names(_resolve(info, path, data)))
+                return unknown_key(source, _join(table, key),
+                                   _field_names(_resolve(info, path, data), _value_at(data, path)))
             return error(source, _join(table, key), _describe(_resolve(info, key, data)))
     if message.startswith(("Expected ", "Invalid ")):
         return error(source, _join(table, path), _describe(_resolve(info, path, data)), _value_at(data, path))
@@ -183,7 +184,7 @@ def _resolve(info, path: tuple, data):
             structs = [t for t in bare.types if isinstance(t, mi.StructType)]
             if structs and structs[0].tag_field is not None and structs[0].tag_field == part:
                 return mi.LiteralType(tuple(s.tag for s in structs))
-            bare = _pick(bare, _value_at(data, path[:depth]))
+            bare = _pick(bare, _value_at(data, path[:depth]), part)
         if isinstance(bare, mi.StructType):
             info = next((f.type for f in bare.fields if f.name == part), None)
         elif isinstance(bare, (mi.ListType, mi.VarTupleType, mi.DictType)):
@@ -195,8 +196,9 @@ def _resolve(info, path: tuple, data):
     return info
 
 
-def _pick(bare, value):
-    """The member of a union that `value` is meant to be: by its tag, or the one not None."""
+def _pick(bare, value, part=None):
+    """The member of a union that `value` is meant to be: by its tag, by the kind of container
+    that `part` (an index or a key) steps into, or the one that is not None."""
     if not isinstance(bare, mi.UnionType):
         return bare
     structs = [t for t in bare.types if isinstance(t, mi.StructType)]
@@ -204,11 +206,16 @@ def _pick(bare, value):
         tag = value.get(structs[0].tag_field) if isinstance(value, dict) else None
         return next((s for s in structs if s.tag == tag), bare)
     others = [t for t in bare.types if not isinstance(t, mi.NoneType)]
+    if part is not None:
+        arrays = (mi.ListType, mi.VarTupleType, mi.TupleType)
+        wanted = arrays if isinstance(part, int) else (mi.StructType, mi.DictType)
+        others = [t for t in others if isinstance(_unwrap(t)[0], wanted)] or others
     return others[0] if len(others) == 1 else bare
 
 
-def _field_names(info) -> list[str]:
-    bare = _pick(_unwrap(info)[0], None)
+def _field_names(info, value) -> list[str]:
+    bare = _pick(_unwrap(info)[0], value)
+    bare = _unwrap(bare)[0]
     return [f.name for f in bare.fields] if isinstance(bare, mi.StructType) else []
 
 
@@ -234,8 +241,10 @@ def _describe(info, finite: bool = False) -> str:
     bare, extra = _unwrap(info)
     if "expected" in extra:
         return extra["expected"]
+    picked = _pick(bare, None)
+    if picked is not bare:            # "x | None": what x expects
+        return _describe(picked, finite)
     unit = f" ({extra['unit']})" if "unit" in extra else ""
-    bare = _pick(bare, None)
     if isinstance(bare, mi.FloatType):
         bounds = _bounds(bare)
         return (f"a number{bounds}" if bounds else "a finite number") + unit

@@ -19,9 +19,13 @@
     [zenoh]        listen, connect (lists of endpoints), config_file (a JSON5 Zenoh config),
                    gossip (find the other peers through the first one reached; default true)
 
-Paths resolve relative to the config file. Every mistake is a `UserError` naming the file and
-the key, found before any process starts (`load_session` also builds the controller, the
-reference and the stimulator once, to check their tables).
+Each table is declared once below (`SessionTable`, `PlantSettings`, `RecorderTable`,
+`ZenohTable`) or by its owner (`fesloop.nodes.stimulation.StimulatorConfig`,
+`fesloop.controllers.reference.ReferenceTable`, each controller's own parameters) and parsed by
+`fesloop.schema.parse`. Paths resolve relative to the config file. Every mistake is a one-line
+`UserError` (``<file>: <table.key>: expected <what>, got <value>``), found before any process
+starts: `load_session` parses every table, the controller's parameters and the subject files,
+and the nodes take the parsed objects.
 """
 
 from __future__ import annotations
@@ -29,11 +33,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated, Literal, Union
 
-from fesloop.errors import UserError
+import msgspec
+from msgspec import Meta
+
+from fesloop.leg.simulation import DEFAULT_MAX_STEP
 from fesloop.nodes.bus import ZenohSettings
 from fesloop.nodes.scheduling import MAX_PRIORITY
-from fesloop.tomlcheck import Table, load_toml
+from fesloop.schema import Table, integer, number, parse, read_toml
 
 __all__ = ["SessionConfig", "PlantSettings", "RecorderSettings", "load_session", "MODES"]
 
@@ -41,29 +49,89 @@ MODES = ("lockstep", "realtime")
 DEFAULT_REALTIME_PRIORITY = 50  # ros2_control's controller manager asks for the same
 
 
-@dataclass(frozen=True)
-class PlantSettings:
-    model: str
-    max_step_s: float
-    initial_hip_angle: float  # rad
-    initial_knee_angle: float  # rad
-    noise_deg: float
-    quantisation_deg: float
-    seed: int
-    stim_timeout_ms: float
-    start_timeout_s: float
+class PlantSettings(Table, frozen=True):
+    """[plant]: the simulated "truth" leg and its goniometer."""
+
+    model: str = ""   # subject file of the truth leg; "" = the top-level model
+    max_step_s: number(gt=0, le=0.1, unit="s", doc="integrator's largest step") = DEFAULT_MAX_STEP
+    initial_hip_deg: number(ge=-90, le=150, unit="deg") = 0.0
+    initial_knee_deg: number(ge=-20, le=160, unit="deg") = 0.0
+    noise_deg: number(ge=0, le=20, unit="deg", doc="goniometer noise, 1 sigma") = 0.0
+    quantisation_deg: number(ge=0, le=10, unit="deg") = 0.0
+    seed: integer(ge=0) = 0
+    stim_timeout_ms: number(gt=0, unit="ms", doc="lockstep: how long the plant waits for stimulation") = 1000.0
+    start_timeout_s: number(gt=0, unit="s", doc="how long a node waits for its peers") = 60.0
+
+    @property
+    def initial_hip_angle(self) -> float:
+        """rad"""
+        return math.radians(self.initial_hip_deg)
+
+    @property
+    def initial_knee_angle(self) -> float:
+        """rad"""
+        return math.radians(self.initial_knee_deg)
+
+
+class RecorderTable(Table, frozen=True):
+    """[recorder]"""
+
+    enabled: bool = True
+    directory: str = "recordings"   # relative to the config file if given, else to the working directory
+    chunk_size_bytes: integer(ge=1024, unit="bytes") = 256 * 1024
+    flush_s: number(ge=0.01, le=10, unit="s") = 1.0
 
 
 @dataclass(frozen=True)
 class RecorderSettings:
+    """The [recorder] table with its directory resolved."""
+
     enabled: bool
     directory: Path
     chunk_size_bytes: int
     flush_s: float
 
 
+Endpoint = Annotated[str, Meta(pattern="/", extra={"expected": "a Zenoh endpoint, e.g. tcp/127.0.0.1:7447"})]
+Endpoints = Annotated[Union[Endpoint, tuple[Endpoint, ...]], Meta(extra={"expected": "a list of Zenoh endpoints, "
+                                                                        "e.g. [\"tcp/127.0.0.1:7447\"]"})]
+
+
+class ZenohTable(Table, frozen=True):
+    """[zenoh]: where the session's nodes meet (see `fesloop.nodes.bus.ZenohSettings`)."""
+
+    listen: Endpoints = ("tcp/127.0.0.1:0",)
+    connect: Endpoints = ()
+    config_file: str = ""                      # a JSON5 Zenoh config
+    mode: Literal["peer", "client"] = "peer"
+    gossip: bool = True                        # find the other peers through the first one reached
+
+
+class SessionTable(Table, frozen=True):
+    """The whole session config file; the tables of the parts are parsed by their owners."""
+
+    name: str = ""     # default: the file's stem
+    rate_hz: number(ge=1, le=5000, unit="Hz") = 100.0
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    duration_s: number(gt=0, le=24 * 3600, unit="s") = 10.0
+    model: str = "default"
+    namespace: Annotated[str, Meta(pattern=r"^[^*$?#@ /]([^*$?#@ ]*[^*$?#@ /])?$",
+                                   extra={"expected": "a Zenoh key prefix without wildcards, e.g. 'leg'"})] = "leg"
+    realtime_priority: integer(ge=0, le=MAX_PRIORITY) = DEFAULT_REALTIME_PRIORITY
+    plant: PlantSettings = PlantSettings()
+    controller: dict = {}
+    reference: dict = {}
+    stimulator: dict = {}
+    recorder: RecorderTable = RecorderTable()
+    zenoh: ZenohTable = ZenohTable()
+
+
 @dataclass(frozen=True)
 class SessionConfig:
+    """A parsed session config. The raw tables (`controller`, `reference_table`, `stimulator`)
+    are kept for the recording and for tools; the nodes take the parsed objects
+    (`stimulator_config`, `controller_spec`, `reference()`, `controller_subject()`)."""
+
     path: Path
     text: str
     name: str
@@ -80,6 +148,10 @@ class SessionConfig:
     stimulator_backend: str
     recorder: RecorderSettings
     zenoh: ZenohSettings
+    stimulator_config: object = None     # fesloop.nodes.stimulation.StimulatorConfig
+    reference_config: object = None      # fesloop.controllers.reference.ReferenceTable
+    controller_spec: object = None       # fesloop.controllers.registry.ControllerSpec (None: not checked)
+    subjects: dict = None                # {subject file: Subject}, loaded once (None: not loaded)
 
     def peers_of(self, node: str) -> tuple[str, ...]:
         """The nodes `node` publishes to and must reach before it declares itself alive."""
@@ -98,18 +170,21 @@ class SessionConfig:
     def reference(self):
         from fesloop.controllers.reference import build_reference
 
-        return build_reference(Table(self.reference_table, str(self.path), "reference"),
-                               self.plant.initial_hip_angle, self.plant.initial_knee_angle)
+        return build_reference(self.reference_config, self.plant.initial_hip_angle, self.plant.initial_knee_angle,
+                               base=self.path.resolve().parent, source=str(self.path))
 
     def controller_subject(self):
-        from fesloop.leg import load_subject
-
-        return load_subject(self.model)
+        return self._subject(self.model)
 
     def plant_subject(self):
+        return self._subject(self.plant.model)
+
+    def _subject(self, model: str):
+        if self.subjects is not None and model in self.subjects:
+            return self.subjects[model]
         from fesloop.leg import load_subject
 
-        return load_subject(self.plant.model)
+        return load_subject(model)
 
     def subject_files(self) -> list[Path]:
         """The subject model files this session uses (to attach to the recording)."""
@@ -131,87 +206,53 @@ def _resolve(base: Path, value: str) -> str:
 
 
 def load_session(path: str | Path, *, check_parts: bool = True) -> SessionConfig:
-    """Read and check a session config; check_parts also builds controller, reference and
-    stimulator once so that their tables are checked before any process starts."""
+    """Read and check a session config. check_parts (the nodes of the loop need it; the recorder
+    does not) also loads the subject files and checks the controller's parameters and the
+    reference's files, so that every mistake is found before any process starts."""
+    from fesloop.controllers.reference import parse_reference
+    from fesloop.nodes.stimulation import parse_stimulator_config
+
     path = Path(path)
-    data = load_toml(path, "session config")
-    text = path.read_text(encoding="utf-8")
-    base = path.resolve().parent
+    data, text = read_toml(path, "session config")
     source = str(path)
-    top = Table(data, source)
-    name = top.string("name", path.stem)
-    rate_hz = top.number("rate_hz", 100.0, low=1.0, high=5000.0, unit="Hz")
-    mode = top.string("mode", "lockstep", choices=MODES)
-    duration_s = top.number("duration_s", 10.0, low=0.0, low_open=True, high=24 * 3600.0, unit="s")
-    model = _resolve(base, top.string("model", "default"))
-    namespace = top.string("namespace", "leg")
-    if not namespace or any(c in namespace for c in "*$?#@ ") or namespace.startswith("/") or namespace.endswith("/"):
-        raise top.error("namespace", "a Zenoh key prefix without wildcards, e.g. 'leg'", namespace)
-    realtime_priority = top.integer("realtime_priority", DEFAULT_REALTIME_PRIORITY, low=0, high=MAX_PRIORITY)
-
-    from fesloop.leg.simulation import DEFAULT_MAX_STEP
-
-    plant_table = top.table("plant")
-    plant = PlantSettings(
-        model=_resolve(base, plant_table.string("model", model)) if plant_table.has("model") else model,
-        max_step_s=plant_table.number("max_step_s", DEFAULT_MAX_STEP, low=0.0, low_open=True, high=0.1, unit="s"),
-        initial_hip_angle=math.radians(plant_table.number("initial_hip_deg", 0.0, low=-90.0, high=150.0, unit="deg")),
-        initial_knee_angle=math.radians(plant_table.number("initial_knee_deg", 0.0, low=-20.0, high=160.0,
-                                                           unit="deg")),
-        noise_deg=plant_table.number("noise_deg", 0.0, low=0.0, high=20.0, unit="deg"),
-        quantisation_deg=plant_table.number("quantisation_deg", 0.0, low=0.0, high=10.0, unit="deg"),
-        seed=plant_table.integer("seed", 0, low=0),
-        stim_timeout_ms=plant_table.number("stim_timeout_ms", 1000.0, low=0.0, low_open=True, unit="ms"),
-        start_timeout_s=plant_table.number("start_timeout_s", 60.0, low=0.0, low_open=True, unit="s"),
-    )
-    plant_table.finish()
-
-    controller = top.table("controller").data
-    reference_table = top.table("reference").data
-    stimulator_table = dict(top.table("stimulator").data)
-    backend = stimulator_table.pop("backend", "sim")
-    if backend not in ("sim",):
-        raise UserError(f"{source}: stimulator.backend: expected 'sim', got {backend!r}")
-
-    recorder_table = top.table("recorder")
-    directory = recorder_table.string("directory", "recordings")
-    recorder = RecorderSettings(
-        enabled=recorder_table.boolean("enabled", True),
-        directory=Path(directory) if Path(directory).is_absolute() else (base / directory
-                                                                         if recorder_table.has("directory")
-                                                                         else Path.cwd() / directory),
-        chunk_size_bytes=recorder_table.integer("chunk_size_bytes", 256 * 1024, low=1024),
-        flush_s=recorder_table.number("flush_s", 1.0, low=0.01, high=10.0, unit="s"),
-    )
-    recorder_table.finish()
-
-    zenoh_table = top.table("zenoh")
-    config_file = zenoh_table.string("config_file", "")
-    zenoh_settings = ZenohSettings(
-        listen=zenoh_table.strings("listen", ("tcp/127.0.0.1:0",)),
-        connect=zenoh_table.strings("connect", ()),
-        config_file=_resolve(base, config_file) if config_file else None,
-        mode=zenoh_table.string("mode", "peer", choices=("peer", "client")),
-        gossip=zenoh_table.boolean("gossip", True),
-    )
-    for endpoint in zenoh_settings.listen + zenoh_settings.connect:
-        if "/" not in endpoint:
-            raise UserError(f"{source}: zenoh: {endpoint!r} is not a Zenoh endpoint (expected e.g. tcp/127.0.0.1:7447)")
-    zenoh_table.finish()
-    top.finish()
-
-    config = SessionConfig(path=path, text=text, name=name, rate_hz=rate_hz, mode=mode, duration_s=duration_s,
-                           model=model, namespace=namespace, realtime_priority=realtime_priority,
-                           plant=plant, controller=controller,
-                           reference_table=reference_table, stimulator=stimulator_table,
-                           stimulator_backend=backend, recorder=recorder, zenoh=zenoh_settings)
+    base = path.resolve().parent
+    top = parse(SessionTable, data, source=source)
+    model = _resolve(base, top.model)
+    plant = msgspec.structs.replace(top.plant, model=_resolve(base, top.plant.model) if top.plant.model else model)
+    directory = Path(top.recorder.directory)
+    if not directory.is_absolute():
+        directory = (base if "directory" in data.get("recorder", {}) else Path.cwd()) / directory
+    recorder = RecorderSettings(enabled=top.recorder.enabled, directory=directory,
+                                chunk_size_bytes=top.recorder.chunk_size_bytes, flush_s=top.recorder.flush_s)
+    z = top.zenoh
+    zenoh_settings = ZenohSettings(listen=_endpoints(z.listen), connect=_endpoints(z.connect),
+                                   config_file=_resolve(base, z.config_file) if z.config_file else None,
+                                   mode=z.mode, gossip=z.gossip)
+    stimulator = parse_stimulator_config(top.stimulator, source=source)
+    config = SessionConfig(path=path, text=text, name=top.name or path.stem, rate_hz=top.rate_hz, mode=top.mode,
+                           duration_s=top.duration_s, model=model, namespace=top.namespace,
+                           realtime_priority=top.realtime_priority, plant=plant, controller=top.controller,
+                           reference_table=top.reference, stimulator=top.stimulator,
+                           stimulator_backend=stimulator.backend, recorder=recorder, zenoh=zenoh_settings,
+                           stimulator_config=stimulator, reference_config=parse_reference(top.reference, source=source))
     if check_parts:
-        subject = config.controller_subject()
-        config.plant_subject()
-        config.reference()
-        build_controller(config, subject)
-        build_stimulator(config)
+        from fesloop.leg import load_subject
+
+        subjects = {name: load_subject(name) for name in dict.fromkeys((model, plant.model))}
+        config = _replace(config, subjects=subjects)
+        config.reference()          # reads a file reference: a bad CSV is found now
+        build_controller(config)
     return config
+
+
+def _replace(config: SessionConfig, **changes) -> SessionConfig:
+    import dataclasses
+
+    return dataclasses.replace(config, **changes)
+
+
+def _endpoints(value) -> tuple[str, ...]:
+    return (value,) if isinstance(value, str) else tuple(value)
 
 
 def build_controller(config: SessionConfig, subject=None):
@@ -222,6 +263,7 @@ def build_controller(config: SessionConfig, subject=None):
 
 
 def build_stimulator(config: SessionConfig):
-    from fesloop.nodes.stimulation import StimulatorCore, parse_stimulator_config
+    """The stimulator's safety core with the session's parsed [stimulator] table."""
+    from fesloop.nodes.stimulation import StimulatorCore
 
-    return StimulatorCore(parse_stimulator_config(config.stimulator, source=f"{config.path}: [stimulator]"))
+    return StimulatorCore(config.stimulator_config)

@@ -25,8 +25,9 @@ Watchdog: when `tick` sees no valid activation for ``watchdog_ms`` while stimula
 is zero from that tick on, the fault ``watchdog`` is set and the state returns to "armed"; the next
 valid activation resumes stimulation, rising from zero at max_rise_per_tick.
 
-Config ([stimulator]; every key optional)::
+Config ([stimulator]; every key optional; declared once by `StimulatorConfig`, `ChannelConfig`)::
 
+    backend = "sim"                      # the only one today
     watchdog_ms = 100
     [stimulator.channels.<muscle>]       # one table per muscle, keys and defaults in ChannelConfig
     threshold_pulse_width_us = 100       # level 0+ maps here (motor threshold)
@@ -62,12 +63,12 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass, field, fields
+from typing import Literal
 
 import numpy as np
 
-from fesloop.controllers._config import check_keys, subtable
-from fesloop.errors import UserError
 from fesloop.leg.layout import MUSCLES
+from fesloop.schema import Table, invalid, number, parse
 
 __all__ = ["CHANNELS", "STATES", "RECRUITMENTS", "ZERO", "BLOCKED", "ChannelConfig", "StimulatorConfig",
            "ChannelStimulation", "Stimulation", "StimulatorStatus", "StimulatorCore", "parse_stimulator_config"]
@@ -78,20 +79,36 @@ RECRUITMENTS = ("linear", "sigmoid")
 _LIMIT_TOLERANCE = 1e-12
 
 
-@dataclass(frozen=True, slots=True)
-class ChannelConfig:
-    """Calibration (threshold/saturation us, current mA, frequency Hz, recruitment) and limits."""
+class ChannelConfig(Table, frozen=True):
+    """[stimulator.channels.<muscle>]: calibration (threshold/saturation us, current mA,
+    frequency Hz, recruitment) and limits."""
 
-    threshold_pulse_width_us: float = 100.0
-    saturation_pulse_width_us: float = 400.0
-    current_ma: float = 60.0
-    frequency_hz: float = 30.0
-    recruitment: str = "linear"
-    sigmoid_slope: float = 8.0
-    max_pulse_width_us: float = 500.0
-    max_current_ma: float = 100.0
-    max_level: float = 1.0
-    max_rise_per_tick: float = 0.1
+    threshold_pulse_width_us: number(ge=0, le=1000, unit="us", doc="level 0+ maps here (motor threshold); "
+                                     "below max_pulse_width_us") = 100.0
+    saturation_pulse_width_us: number(gt=0, le=1000, unit="us", doc="level 1 maps here (full recruitment); "
+                                      "above threshold_pulse_width_us, at most max_pulse_width_us") = 400.0
+    current_ma: number(gt=0, le=150, unit="mA", doc="fixed amplitude (pulse-width modulation); at most "
+                       "max_current_ma") = 60.0
+    frequency_hz: number(gt=0, le=100, unit="Hz") = 30.0
+    recruitment: Literal["linear", "sigmoid"] = "linear"
+    sigmoid_slope: number(gt=0, le=40, doc="s of the sigmoid recruitment (dimensionless)") = 8.0
+    max_pulse_width_us: number(gt=0, le=1000, unit="us") = 500.0
+    max_current_ma: number(gt=0, le=150, unit="mA") = 100.0
+    max_level: number(gt=0, le=1) = 1.0
+    max_rise_per_tick: number(gt=0, le=1, unit="level per tick") = 0.1
+
+    def __post_init__(self):
+        high = self.max_pulse_width_us
+        if not self.threshold_pulse_width_us < high:
+            raise invalid("threshold_pulse_width_us", f"a number in [0, {high:g}) (us, below max_pulse_width_us)",
+                          self.threshold_pulse_width_us)
+        if not self.threshold_pulse_width_us < self.saturation_pulse_width_us <= high:
+            raise invalid("saturation_pulse_width_us", f"a number in ({self.threshold_pulse_width_us:g}, {high:g}] "
+                          "(us, above threshold_pulse_width_us, at most max_pulse_width_us)",
+                          self.saturation_pulse_width_us)
+        if self.current_ma > self.max_current_ma:
+            raise invalid("current_ma", f"a number in (0, {self.max_current_ma:g}] (mA, at most max_current_ma)",
+                          self.current_ma)
 
     def pulse_width_us(self, level: float) -> float:
         """Pulse width (us) that recruits `level` in (0, 1]; 0 for level <= 0 (no pulses)."""
@@ -122,12 +139,30 @@ class ChannelConfig:
         return x
 
 
-@dataclass(frozen=True, slots=True)
-class StimulatorConfig:
-    """Four `ChannelConfig` in MUSCLES order and the watchdog (ms)."""
+class Channels(Table, frozen=True):
+    """[stimulator.channels]: one `ChannelConfig` per muscle; a sequence in MUSCLES order."""
 
-    channels: tuple[ChannelConfig, ...] = (ChannelConfig(),) * 4
-    watchdog_ms: float = 100.0
+    hip_flexor: ChannelConfig = ChannelConfig()
+    hip_extensor: ChannelConfig = ChannelConfig()
+    knee_flexor: ChannelConfig = ChannelConfig()
+    knee_extensor: ChannelConfig = ChannelConfig()
+
+    def __iter__(self):
+        return (getattr(self, muscle) for muscle in CHANNELS)
+
+    def __len__(self) -> int:
+        return len(CHANNELS)
+
+    def __getitem__(self, index: int) -> ChannelConfig:
+        return getattr(self, CHANNELS[index])
+
+
+class StimulatorConfig(Table, frozen=True):
+    """[stimulator]: the four channels, the watchdog (ms) and the backend the node drives."""
+
+    watchdog_ms: number(gt=0, le=10_000, unit="ms") = 100.0
+    channels: Channels = Channels()
+    backend: Literal["sim"] = "sim"
 
 
 @dataclass(frozen=True, slots=True)
@@ -205,12 +240,7 @@ class StimulatorCore:
         A bad config raises `UserError` and changes nothing. A good one zeroes the output and
         moves to "idle", except that a latched "stopped" or "fault" stays latched until `reset`.
         """
-        if config is None:
-            parsed = StimulatorConfig()
-        elif isinstance(config, StimulatorConfig):
-            parsed = parse_stimulator_config(_as_table(config))
-        else:
-            parsed = parse_stimulator_config(config)
+        parsed = StimulatorConfig() if config is None else parse_stimulator_config(config)
         self.config = parsed
         self._output = ZERO
         self._last_valid_s = None
@@ -358,71 +388,20 @@ def _logistic(z: float) -> float:
     return 1.0 / (1.0 + math.exp(-z))
 
 
-def _as_table(config: StimulatorConfig) -> dict:
-    if len(config.channels) != len(CHANNELS):
-        raise UserError(f"StimulatorConfig: {len(config.channels)} channels, expected {len(CHANNELS)}")
-    channels = {m: {f.name: getattr(c, f.name) for f in fields(c)} for m, c in zip(CHANNELS, config.channels)}
-    return {"watchdog_ms": config.watchdog_ms, "channels": channels}
-
-
 # --- config ---------------------------------------------------------------------------------
-def parse_stimulator_config(table: dict, *, source: str = "[stimulator]",
-                            ignore: tuple[str, ...] = ("backend",)) -> StimulatorConfig:
-    """A validated `StimulatorConfig` from a [stimulator] table; `UserError` naming the key.
-
-    Keys in `ignore` belong to the node hosting the core (e.g. ``backend``) and are skipped.
-    """
-    if not isinstance(table, dict):
-        raise UserError(f"{source}: expected a table, got {table!r}")
-    check_keys(table, ("watchdog_ms", "channels", *ignore), source)
-    watchdog_ms = _number(table, "watchdog_ms", 100.0, source, 0.0, 10_000.0, low_open=True, unit="ms")
-    channels_table = table.get("channels", {})
-    where = subtable(source, "channels")
-    if not isinstance(channels_table, dict):
-        raise UserError(f"{source} channels: expected a table of [{where[1:-1]}.<muscle>] tables, "
-                        f"got {channels_table!r}")
-    for name in channels_table:
-        if name not in CHANNELS:
-            raise UserError(f"{where} {name}: unknown channel (expected {', '.join(CHANNELS)})")
-    channels = tuple(_channel(channels_table.get(m, {}), subtable(where, m)) for m in CHANNELS)
-    return StimulatorConfig(channels=channels, watchdog_ms=watchdog_ms)
+def parse_stimulator_config(table, *, source: str = "<config>") -> StimulatorConfig:
+    """A checked `StimulatorConfig` from a [stimulator] table (or a StimulatorConfig, checked
+    again); a `UserError` naming `source` and the key otherwise."""
+    if isinstance(table, dict) and isinstance(table.get("channels"), dict):
+        channels = {}
+        for muscle, channel in table["channels"].items():
+            if isinstance(channel, dict) and "current_ma" not in channel and _is_number(channel.get("max_current_ma")):
+                # the default amplitude never exceeds a lower limit the user set
+                channel = {**channel, "current_ma": min(ChannelConfig().current_ma, channel["max_current_ma"])}
+            channels[muscle] = channel
+        table = {**table, "channels": channels}
+    return parse(StimulatorConfig, table, source=source, table="stimulator")
 
 
-def _channel(table, source: str) -> ChannelConfig:
-    if not isinstance(table, dict):
-        raise UserError(f"{source}: expected a table, got {table!r}")
-    d = ChannelConfig()
-    check_keys(table, tuple(f.name for f in fields(ChannelConfig)), source)
-    max_pw = _number(table, "max_pulse_width_us", d.max_pulse_width_us, source, 0.0, 1000.0, low_open=True, unit="us")
-    max_current = _number(table, "max_current_ma", d.max_current_ma, source, 0.0, 150.0, low_open=True, unit="mA")
-    max_level = _number(table, "max_level", d.max_level, source, 0.0, 1.0, low_open=True)
-    max_rise = _number(table, "max_rise_per_tick", d.max_rise_per_tick, source, 0.0, 1.0, low_open=True,
-                       unit="level per tick")
-    threshold = _number(table, "threshold_pulse_width_us", d.threshold_pulse_width_us, source, 0.0, max_pw,
-                        high_open=True, unit="us, below max_pulse_width_us")
-    saturation = _number(table, "saturation_pulse_width_us", d.saturation_pulse_width_us, source, threshold, max_pw,
-                         low_open=True, unit="us, above threshold_pulse_width_us, at most max_pulse_width_us")
-    current = _number(table, "current_ma", min(d.current_ma, max_current), source, 0.0, max_current, low_open=True,
-                      unit="mA, at most max_current_ma")
-    frequency = _number(table, "frequency_hz", d.frequency_hz, source, 0.0, 100.0, low_open=True, unit="Hz")
-    recruitment = table.get("recruitment", d.recruitment)
-    if recruitment not in RECRUITMENTS:
-        raise UserError(f"{source} recruitment: expected one of {', '.join(map(repr, RECRUITMENTS))}, "
-                        f"got {recruitment!r}")
-    slope = _number(table, "sigmoid_slope", d.sigmoid_slope, source, 0.0, 40.0, low_open=True)
-    return ChannelConfig(threshold, saturation, current, frequency, recruitment, slope, max_pw, max_current,
-                         max_level, max_rise)
-
-
-def _number(table: dict, key: str, default: float, source: str, low: float, high: float, *,
-            low_open: bool = False, high_open: bool = False, unit: str = "") -> float:
-    value = table.get(key, default)
-    rule = (f"a number in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
-            + (f" ({unit})" if unit else ""))
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(float(value))
-    if ok:
-        v = float(value)
-        ok = (low < v if low_open else low <= v) and (v < high if high_open else v <= high)
-    if not ok:
-        raise UserError(f"{source} {key}: expected {rule}, got {value!r}")
-    return float(value)
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)

@@ -318,30 +318,37 @@ def test_level_zero_gives_no_pulses():
 
 
 # --- configuration --------------------------------------------------------------------------------
+C = r"^<config>: stimulator\.channels\."
+
+
 @pytest.mark.parametrize("table, message", [
     ({"channels": {"knee_extensor": {"max_current_ma": 200}}},
-     r"^\[stimulator\.channels\.knee_extensor\] max_current_ma: expected a number in \(0, 150\] \(mA\), got 200$"),
+     C + r"knee_extensor\.max_current_ma: expected a number in \(0, 150\] \(mA\), got 200$"),
     ({"channels": {"knee_extensor": {"max_current_ma": 0}}}, r"max_current_ma: expected a number in \(0, 150\]"),
     ({"channels": {"hip_flexor": {"current_ma": 120}}},
-     r"^\[stimulator\.channels\.hip_flexor\] current_ma: expected a number in \(0, 100\]"),
+     C + r"hip_flexor\.current_ma: expected a number in \(0, 100\] \(mA, at most max_current_ma\), got 120\.0$"),
     ({"channels": {"hip_flexor": {"max_current_ma": 50, "current_ma": 60}}}, r"current_ma: .*\(0, 50\]"),
     ({"channels": {"knee_flexor": {"saturation_pulse_width_us": 600}}},
-     r"^\[stimulator\.channels\.knee_flexor\] saturation_pulse_width_us: expected a number in \(100, 500\]"),
+     C + r"knee_flexor\.saturation_pulse_width_us: expected a number in \(100, 500\]"),
     ({"channels": {"knee_flexor": {"saturation_pulse_width_us": 80}}}, r"saturation_pulse_width_us: expected"),
     ({"channels": {"knee_flexor": {"threshold_pulse_width_us": -1}}}, r"threshold_pulse_width_us: expected"),
-    ({"channels": {"knee_flexor": {"max_pulse_width_us": math.nan}}}, r"max_pulse_width_us: expected .*got nan"),
+    ({"channels": {"knee_flexor": {"threshold_pulse_width_us": 500}}},
+     C + r"knee_flexor\.threshold_pulse_width_us: expected a number in \[0, 500\) \(us, below max_pulse_width_us\)"),
+    ({"channels": {"knee_flexor": {"max_pulse_width_us": math.nan}}}, r"max_pulse_width_us: expected .*got nan$"),
     ({"channels": {"knee_flexor": {"frequency_hz": "30"}}}, r"frequency_hz: expected a number .*got '30'$"),
     ({"channels": {"knee_flexor": {"max_level": 1.5}}}, r"max_level: expected a number in \(0, 1\]"),
     ({"channels": {"knee_flexor": {"max_rise_per_tick": 0}}}, r"max_rise_per_tick: expected a number in \(0, 1\]"),
     ({"channels": {"knee_flexor": {"recruitment": "cubic"}}}, r"recruitment: expected one of 'linear', 'sigmoid'"),
     ({"channels": {"knee_flexor": {"sigmoid_slope": -2}}}, r"sigmoid_slope: expected"),
     ({"channels": {"knee_flexor": {"max_current": 50}}},
-     r"^\[stimulator\.channels\.knee_flexor\] max_current: unknown key \(expected threshold_pulse_width_us"),
-    ({"channels": {"quadriceps": {}}}, r"^\[stimulator\.channels\] quadriceps: unknown channel \(expected hip_flexor"),
-    ({"channels": {"knee_flexor": 3}}, r"^\[stimulator\.channels\.knee_flexor\]: expected a table"),
-    ({"watchdog_ms": 0}, r"^\[stimulator\] watchdog_ms: expected a number in \(0, 10000\] \(ms\), got 0$"),
-    ({"watchdog_ms": True}, r"^\[stimulator\] watchdog_ms: expected"),
-    ({"rate": 100}, r"^\[stimulator\] rate: unknown key \(expected watchdog_ms, channels, backend\)$"),
+     C + r"knee_flexor\.max_current: expected one of threshold_pulse_width_us, .*, got an unknown key "
+         r"\(did you mean max_current_ma\?\)$"),
+    ({"channels": {"quadriceps": {}}}, C + r"quadriceps: expected one of hip_flexor, .*, got an unknown key$"),
+    ({"channels": {"knee_flexor": 3}}, C + r"knee_flexor: expected a table, got 3$"),
+    ({"watchdog_ms": 0}, r"^<config>: stimulator\.watchdog_ms: expected a number in \(0, 10000\] \(ms\), got 0$"),
+    ({"watchdog_ms": True}, r"^<config>: stimulator\.watchdog_ms: expected"),
+    ({"rate": 100}, r"^<config>: stimulator\.rate: expected one of watchdog_ms, channels, backend, got an unknown key$"),
+    ({"backend": "hardware"}, r"^<config>: stimulator\.backend: expected one of 'sim', got 'hardware'$"),
 ])
 def test_bad_stimulator_config_names_the_key(table, message):
     with pytest.raises(UserError, match=message) as error:
@@ -367,7 +374,7 @@ def test_defaults_and_the_config_object_round_trip():
             channel.frequency_hz, channel.max_pulse_width_us, channel.max_current_ma, channel.max_level,
             channel.max_rise_per_tick, channel.recruitment) == (100, 400, 60, 30, 500, 100, 1.0, 0.1, "linear")
     custom = parse_stimulator_config({"channels": {"knee_flexor": {"recruitment": "sigmoid", "current_ma": 45}}},
-                                     source="session.toml [stimulator]")
+                                     source="session.toml")
     assert StimulatorCore(custom).config == custom
-    with pytest.raises(UserError, match=r"^session\.toml \[stimulator\.channels\.hip_flexor\] current_ma"):
-        parse_stimulator_config({"channels": {"hip_flexor": {"current_ma": -1}}}, source="session.toml [stimulator]")
+    with pytest.raises(UserError, match=r"^session\.toml: stimulator\.channels\.hip_flexor\.current_ma: expected"):
+        parse_stimulator_config({"channels": {"hip_flexor": {"current_ma": -1}}}, source="session.toml")
