@@ -652,10 +652,10 @@ def pid_settings(config) -> PIDSettings:
     table = dict(config.controller)
     kind = table.pop("type", None)
     if kind not in ("pid", "pid+feedforward", "fesloop.controllers.pid:PIDController"):
-        raise UserError(f"{config.path}: [controller] type: tune analyses a PID loop ('pid' or 'pid+feedforward'), "
-                        f"got {kind!r}")
+        raise UserError(f"{config.path}: controller.type: expected a PID loop ('pid' or 'pid+feedforward') for "
+                        f"tune, got {kind!r}")
     table.pop("feedforward", None)
-    pid = PIDController.from_config(table, source=f"{config.path}: [controller]")
+    pid = PIDController.from_config(table, source=str(config.path))
     return PIDSettings(hip=pid.hip_gains, knee=pid.knee_gains, derivative_filter_s=pid.derivative_filter_s,
                        co_contraction=pid.co_contraction, output_limit=pid.output_limit,
                        derivative_on=pid.derivative_on)

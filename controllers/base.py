@@ -28,9 +28,21 @@ from typing import Protocol
 import numpy as np
 
 from fesloop.leg.layout import MUSCLES, N_MUSCLES
+from fesloop.schema import invalid, number
 
 __all__ = ["JointSample", "ReferenceSample", "Controller", "MUSCLES", "NOTHING_TO_TRACK", "allocate",
-           "net_activation", "is_finite_sample", "is_valid_period", "zero_levels"]
+           "net_activation", "is_finite_sample", "is_valid_period", "zero_levels", "OutputLimit", "CoContraction",
+           "check_level_limits"]
+
+# the two keys every allocating controller's table has (see `allocate`)
+OutputLimit = number(gt=0, le=1, doc="max level of any muscle")
+CoContraction = number(ge=0, le=1, doc="level floor on both muscles of a joint, below output_limit")
+
+
+def check_level_limits(config) -> None:
+    """For a table's ``__post_init__``: co_contraction must leave room below output_limit."""
+    if not config.co_contraction < config.output_limit:
+        raise invalid("co_contraction", f"a number in [0, {config.output_limit:g})", config.co_contraction)
 
 
 @dataclass(frozen=True, slots=True)

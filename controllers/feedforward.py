@@ -89,25 +89,47 @@ Config ([controller], type = "feedforward"; every key optional)::
 from __future__ import annotations
 
 import math
+from typing import Literal
 
+import msgspec
 import numba
 import numpy as np
 
-from fesloop.controllers import _config as check
-from fesloop.controllers.base import JointSample, ReferenceSample, is_valid_period
+from fesloop.controllers.base import (CoContraction, JointSample, OutputLimit, ReferenceSample, check_level_limits,
+                                      is_valid_period)
 from fesloop.leg.equations import joint_torques, passive_torque, torque_angle, torque_velocity
 from fesloop.leg.layout import (MUS_A0, MUS_A1, MUS_A2, MUS_B1, MUS_B2, MUS_COUNT,
                                 MUS_NATURAL_FREQUENCY, N_MUSCLES, P_MUSCLES, P_PASSIVE_HIP, P_PASSIVE_KNEE,
                                 PAS_VISCOSITY)
 from fesloop.leg.parameters import Subject, parameter_vector
+from fesloop.schema import Table, number, parse
 
-__all__ = ["FeedforwardController", "needed_activation", "inverse_levels", "finite_inputs", "prefilter_advance",
-           "prefilter_shape", "DEFAULT_PREFILTER_HZ", "DEFAULT_PREFILTER_ORDER"]
+__all__ = ["FeedforwardController", "FeedforwardConfig", "FeedforwardOptions", "needed_activation",
+           "inverse_levels", "finite_inputs", "prefilter_advance", "prefilter_shape", "DEFAULT_PREFILTER_HZ",
+           "DEFAULT_PREFILTER_ORDER"]
 
-_KEYS = ("co_contraction", "output_limit", "compensate_delay", "invert_activation", "derivative_step_s",
-         "prefilter_hz", "prefilter_order")
 DEFAULT_PREFILTER_HZ = 1.5        # Hz: w = 9.4 rad/s, the default subject's activation natural frequency
 DEFAULT_PREFILTER_ORDER = 4
+
+
+class FeedforwardOptions(Table, frozen=True):
+    """The feedforward's own keys ([controller.feedforward] of "pid+feedforward"; module docstring)."""
+
+    compensate_delay: bool = True
+    invert_activation: bool = True
+    derivative_step_s: number(ge=0, le=1, unit="s", doc="h for A' and A''; 0: the control period") = 0.05
+    prefilter_hz: number(ge=0, le=50, unit="Hz", doc="0: no prefilter") = DEFAULT_PREFILTER_HZ
+    prefilter_order: Literal[2, 3, 4] = DEFAULT_PREFILTER_ORDER
+
+
+class FeedforwardConfig(FeedforwardOptions, frozen=True):
+    """[controller] of type "feedforward": its options and the level limits."""
+
+    co_contraction: CoContraction = 0.0
+    output_limit: OutputLimit = 1.0
+
+    def __post_init__(self):
+        check_level_limits(self)
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
@@ -287,21 +309,17 @@ class FeedforwardController:
     def __init__(self, subject: Subject, *, co_contraction: float = 0.0, output_limit: float = 1.0,
                  compensate_delay: bool = True, invert_activation: bool = True, derivative_step_s: float = 0.05,
                  prefilter_hz: float = DEFAULT_PREFILTER_HZ, prefilter_order: int = DEFAULT_PREFILTER_ORDER,
-                 name: str = "feedforward", source: str = "[controller]"):
+                 name: str = "feedforward", source: str = "<config>", table: str = "controller"):
         if not isinstance(subject, Subject):
             raise TypeError(f"{source}: the feedforward controller needs the subject model, got {subject!r}")
-        table = dict(co_contraction=co_contraction, output_limit=output_limit, compensate_delay=compensate_delay,
-                     invert_activation=invert_activation, derivative_step_s=derivative_step_s,
-                     prefilter_hz=prefilter_hz, prefilter_order=prefilter_order)
-        self.output_limit = check.number(table, "output_limit", 1.0, source, low=0.0, high=1.0, low_open=True)
-        self.co_contraction = check.number(table, "co_contraction", 0.0, source, low=0.0, high=self.output_limit,
-                                           high_open=True)
-        self.compensate_delay = check.boolean(table, "compensate_delay", True, source)
-        self.invert_activation = check.boolean(table, "invert_activation", True, source)
-        self.derivative_step_s = check.number(table, "derivative_step_s", 0.05, source, low=0.0, high=1.0, unit="s")
-        self.prefilter_hz = check.number(table, "prefilter_hz", DEFAULT_PREFILTER_HZ, source, low=0.0, high=50.0,
-                                         unit="Hz")
-        self.prefilter_order = check.choice(table, "prefilter_order", DEFAULT_PREFILTER_ORDER, (2, 3, 4), source)
+        c = parse(FeedforwardConfig, dict(co_contraction=co_contraction, output_limit=output_limit,
+                                          compensate_delay=compensate_delay, invert_activation=invert_activation,
+                                          derivative_step_s=derivative_step_s, prefilter_hz=prefilter_hz,
+                                          prefilter_order=prefilter_order), source=source, table=table)
+        self.output_limit, self.co_contraction = c.output_limit, c.co_contraction
+        self.compensate_delay, self.invert_activation = c.compensate_delay, c.invert_activation
+        self.derivative_step_s, self.prefilter_hz, self.prefilter_order = (c.derivative_step_s, c.prefilter_hz,
+                                                                           c.prefilter_order)
         self.name, self.subject = name, subject
         self._p = parameter_vector(subject)
         delays = [m.delay for m in subject.muscles]
@@ -322,13 +340,18 @@ class FeedforwardController:
         self._trajectory = None
         self._terms = self._collect(active=False)
 
+    Config = FeedforwardConfig
+
     @classmethod
-    def from_config(cls, table: dict, *, subject=None, source: str = "[controller]") -> "FeedforwardController":
-        """Build from a [controller] table (without its ``type``); `subject` is required."""
-        check.check_keys(table, _KEYS, source)
+    def from_config(cls, config: FeedforwardConfig | dict, *, subject=None,
+                    source: str = "<config>") -> "FeedforwardController":
+        """Build from a parsed `FeedforwardConfig` or a [controller] table (without its ``type``);
+        `subject` is required."""
+        if not isinstance(config, FeedforwardConfig):
+            config = parse(FeedforwardConfig, config, source=source, table="controller")
         if subject is None:
             raise ValueError(f"{source}: the feedforward controller needs the subject model (subject=...)")
-        return cls(subject, **table, source=source)
+        return cls(subject, **msgspec.structs.asdict(config), source=source)
 
     def set_trajectory(self, reference) -> None:
         """The whole reference: an object with ``sample(t) -> ReferenceSample`` (None: forget it)."""

@@ -37,26 +37,27 @@ A joint table that is absent gives the default gains below; one that is given re
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from typing import Literal
 
+import msgspec
 import numpy as np
 
-from fesloop.controllers import _config as check
-from fesloop.controllers.base import (JointSample, ReferenceSample, allocate, is_finite_sample, is_valid_period,
-                                      net_activation)
+from fesloop.controllers.base import (CoContraction, JointSample, OutputLimit, ReferenceSample, allocate,
+                                      check_level_limits, is_finite_sample, is_valid_period, net_activation)
+from fesloop.schema import Table, number, parse
 
-__all__ = ["JointGains", "JointPID", "PIDController", "DEFAULT_HIP_GAINS", "DEFAULT_KNEE_GAINS",
+__all__ = ["JointGains", "JointPID", "PIDController", "PIDConfig", "DEFAULT_HIP_GAINS", "DEFAULT_KNEE_GAINS",
            "CO_CONTRACTION_HIP_GAINS", "CO_CONTRACTION_KNEE_GAINS"]
 
 
-@dataclass(frozen=True, slots=True)
-class JointGains:
-    """kp 1/rad, ki 1/(rad s), kd s/rad (all >= 0); bias: constant net activation in [-1, 1]."""
+class JointGains(Table, frozen=True):
+    """[controller.<joint>]: kp 1/rad, ki 1/(rad s), kd s/rad (all >= 0); bias: constant net
+    activation in [-1, 1]. A gain not given is 0."""
 
-    kp: float
-    ki: float = 0.0
-    kd: float = 0.0
-    bias: float = 0.0
+    kp: number(ge=0, unit="1/rad") = 0.0
+    ki: number(ge=0, unit="1/(rad s)") = 0.0
+    kd: number(ge=0, unit="s/rad") = 0.0
+    bias: number(ge=-1, le=1, unit="net activation") = 0.0
 
 
 # Found by simulation on subjects/default.toml at 100 Hz with co_contraction = 0 (Nelder-Mead on
@@ -71,9 +72,21 @@ DEFAULT_KNEE_GAINS = JointGains(kp=0.2, ki=0.7, kd=0.09)
 CO_CONTRACTION_HIP_GAINS = JointGains(kp=0.1, ki=2.0, kd=0.15)
 CO_CONTRACTION_KNEE_GAINS = JointGains(kp=1.5, ki=2.0, kd=0.3)
 
-_JOINT_KEYS = ("kp", "ki", "kd", "bias")
-_TOP_KEYS = ("hip", "knee", "derivative_filter_s", "output_limit", "co_contraction", "anti_windup",
-             "derivative_on")
+
+
+class PIDConfig(Table, frozen=True):
+    """[controller] of type "pid" (the module docstring)."""
+
+    hip: JointGains = DEFAULT_HIP_GAINS
+    knee: JointGains = DEFAULT_KNEE_GAINS
+    derivative_filter_s: number(ge=0, le=10, unit="s") = 0.02
+    output_limit: OutputLimit = 1.0
+    co_contraction: CoContraction = 0.0
+    anti_windup: bool = True
+    derivative_on: Literal["measurement", "error"] = "measurement"
+
+    def __post_init__(self):
+        check_level_limits(self)
 
 
 class JointPID:
@@ -140,28 +153,31 @@ class PIDController:
     >>> levels = pid.update(t, state, reference, dt=0.01)   # (4,) levels in [0, 1]
     """
 
+    Config = PIDConfig
+
     def __init__(self, hip: JointGains | dict | None = None, knee: JointGains | dict | None = None, *,
                  derivative_filter_s: float = 0.02, output_limit: float = 1.0, co_contraction: float = 0.0,
                  anti_windup: bool = True, derivative_on: str = "measurement", name: str = "pid",
-                 source: str = "[controller]"):
-        s = _parse(dict(hip=hip, knee=knee, derivative_filter_s=derivative_filter_s, output_limit=output_limit,
-                        co_contraction=co_contraction, anti_windup=anti_windup, derivative_on=derivative_on),
-                   source)
+                 source: str = "<config>"):
+        given = dict(hip=hip, knee=knee, derivative_filter_s=derivative_filter_s, output_limit=output_limit,
+                     co_contraction=co_contraction, anti_windup=anti_windup, derivative_on=derivative_on)
+        s = parse(PIDConfig, {k: v for k, v in given.items() if v is not None}, source=source, table="controller")
         self.name = name
-        self.hip_gains, self.knee_gains = s["hip"], s["knee"]
-        self.derivative_filter_s, self.output_limit = s["derivative_filter_s"], s["output_limit"]
-        self.co_contraction, self.anti_windup, self.derivative_on = (s["co_contraction"], s["anti_windup"],
-                                                                      s["derivative_on"])
+        self.hip_gains, self.knee_gains = s.hip, s.knee
+        self.derivative_filter_s, self.output_limit = s.derivative_filter_s, s.output_limit
+        self.co_contraction, self.anti_windup, self.derivative_on = s.co_contraction, s.anti_windup, s.derivative_on
         options = dict(limit=self.output_limit - self.co_contraction, derivative_filter_s=self.derivative_filter_s,
                        anti_windup=self.anti_windup, derivative_on=self.derivative_on)
         self.hip, self.knee = JointPID(self.hip_gains, **options), JointPID(self.knee_gains, **options)
         self._terms = self._collect(active=False)
 
     @classmethod
-    def from_config(cls, table: dict, *, subject=None, source: str = "[controller]") -> "PIDController":
-        """Build from a [controller] table (without its ``type``); `subject` is not needed."""
-        check.check_keys(table, _TOP_KEYS, source)
-        return cls(**table, source=source)
+    def from_config(cls, config: PIDConfig | dict, *, subject=None, source: str = "<config>") -> "PIDController":
+        """Build from a parsed `PIDConfig` or a [controller] table (without its ``type``);
+        `subject` is not needed."""
+        if not isinstance(config, PIDConfig):
+            config = parse(PIDConfig, config, source=source, table="controller")
+        return cls(**msgspec.structs.asdict(config), source=source)
 
     def reset(self) -> None:
         self.hip.reset()
@@ -203,26 +219,3 @@ class PIDController:
         return (f"PIDController(hip={self.hip_gains}, knee={self.knee_gains}, derivative_filter_s="
                 f"{self.derivative_filter_s}, output_limit={self.output_limit}, co_contraction={self.co_contraction}, "
                 f"anti_windup={self.anti_windup}, derivative_on={self.derivative_on!r}, name={self.name!r})")
-
-
-def _parse(table: dict, source: str) -> dict:
-    out = {}
-    for joint, default in (("hip", DEFAULT_HIP_GAINS), ("knee", DEFAULT_KNEE_GAINS)):
-        value = table.get(joint)
-        where = check.subtable(source, joint)
-        if value is None:
-            out[joint] = default
-            continue
-        value = asdict(value) if isinstance(value, JointGains) else check.table_of(value, source, joint)
-        check.check_keys(value, _JOINT_KEYS, where)
-        gains = {k: check.number(value, k, 0.0, where, low=0.0, unit=u)
-                 for k, u in (("kp", "1/rad"), ("ki", "1/(rad s)"), ("kd", "s/rad"))}
-        gains["bias"] = check.number(value, "bias", 0.0, where, low=-1.0, high=1.0, unit="net activation")
-        out[joint] = JointGains(**gains)
-    out["derivative_filter_s"] = check.number(table, "derivative_filter_s", 0.02, source, low=0.0, high=10.0, unit="s")
-    out["output_limit"] = check.number(table, "output_limit", 1.0, source, low=0.0, high=1.0, low_open=True)
-    out["co_contraction"] = check.number(table, "co_contraction", 0.0, source, low=0.0, high=out["output_limit"],
-                                         high_open=True)
-    out["anti_windup"] = check.boolean(table, "anti_windup", True, source)
-    out["derivative_on"] = check.choice(table, "derivative_on", "measurement", ("measurement", "error"), source)
-    return out

@@ -43,19 +43,25 @@ Config ([controller], type = "pid+feedforward")::
 from __future__ import annotations
 
 import math
+from typing import Literal
 
+import msgspec
 import numpy as np
 
-from fesloop.controllers import _config as check
 from fesloop.controllers.base import JointSample, ReferenceSample, is_valid_period
-from fesloop.controllers.feedforward import FeedforwardController, finite_inputs
-from fesloop.controllers.pid import _TOP_KEYS as _PID_KEYS
-from fesloop.controllers.pid import JointGains, PIDController
+from fesloop.controllers.feedforward import FeedforwardController, FeedforwardOptions, finite_inputs
+from fesloop.controllers.pid import JointGains, PIDConfig, PIDController
 from fesloop.leg.parameters import Subject
+from fesloop.schema import parse
 
-__all__ = ["PIDFeedforwardController"]
+__all__ = ["PIDFeedforwardController", "PIDFeedforwardConfig"]
 
-_FF_KEYS = ("compensate_delay", "invert_activation", "derivative_step_s", "prefilter_hz", "prefilter_order")
+
+class PIDFeedforwardConfig(PIDConfig, frozen=True):
+    """[controller] of type "pid+feedforward": the PID's keys and [controller.feedforward]."""
+
+    derivative_on: Literal["measurement", "error"] = "error"
+    feedforward: FeedforwardOptions = FeedforwardOptions()
 
 
 class PIDFeedforwardController:
@@ -69,27 +75,32 @@ class PIDFeedforwardController:
     def __init__(self, subject: Subject, *, hip: JointGains | dict | None = None, knee: JointGains | dict | None = None,
                  feedforward: dict | None = None, co_contraction: float = 0.0, output_limit: float = 1.0,
                  derivative_filter_s: float = 0.02, anti_windup: bool = True, derivative_on: str = "error",
-                 name: str = "pid+feedforward", source: str = "[controller]"):
+                 name: str = "pid+feedforward", source: str = "<config>"):
         self.name = name
         self.pid = PIDController(hip=hip, knee=knee, derivative_filter_s=derivative_filter_s, output_limit=output_limit,
                                  co_contraction=co_contraction, anti_windup=anti_windup, derivative_on=derivative_on,
                                  name=name, source=source)
-        ff_source = check.subtable(source, "feedforward")
-        ff_table = check.table_of({} if feedforward is None else feedforward, source, "feedforward")
-        check.check_keys(ff_table, _FF_KEYS, ff_source)
+        options = parse(FeedforwardOptions, {} if feedforward is None else feedforward, source=source,
+                        table="controller.feedforward")
         self.feedforward = FeedforwardController(subject, co_contraction=self.pid.co_contraction,
-                                                 output_limit=self.pid.output_limit, source=ff_source, **ff_table)
+                                                 output_limit=self.pid.output_limit, source=source,
+                                                 table="controller.feedforward", **msgspec.structs.asdict(options))
         self.limit = self.pid.output_limit - self.pid.co_contraction
         self._bias = (self.pid.hip_gains.bias, self.pid.knee_gains.bias)
         self._terms = self._collect(active=False)
 
+    Config = PIDFeedforwardConfig
+
     @classmethod
-    def from_config(cls, table: dict, *, subject=None, source: str = "[controller]") -> "PIDFeedforwardController":
-        """Build from a [controller] table (without its ``type``); `subject` is required."""
-        check.check_keys(table, _PID_KEYS + ("feedforward",), source)
+    def from_config(cls, config: PIDFeedforwardConfig | dict, *, subject=None,
+                    source: str = "<config>") -> "PIDFeedforwardController":
+        """Build from a parsed `PIDFeedforwardConfig` or a [controller] table (without its
+        ``type``); `subject` is required."""
+        if not isinstance(config, PIDFeedforwardConfig):
+            config = parse(PIDFeedforwardConfig, config, source=source, table="controller")
         if subject is None:
             raise ValueError(f"{source}: the pid+feedforward controller needs the subject model (subject=...)")
-        return cls(subject, **table, source=source)
+        return cls(subject, **msgspec.structs.asdict(config), source=source)
 
     def set_trajectory(self, reference) -> None:
         """The whole reference, for the feedforward's look-ahead (see `FeedforwardController`)."""

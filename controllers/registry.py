@@ -1,21 +1,30 @@
-"""Build a controller from a session config's [controller] table.
+"""Parse and build a controller from a session config's [controller] table.
 
 ``type`` picks it, in this order:
 
 1. a registered name: ``"pid"``, ``"feedforward"``, ``"pid+feedforward"`` (or one added with
-   `register_controller`); a factory is called as ``factory(params, subject=..., source=...)``
-   with the table's other entries and is responsible for checking them;
-2. ``"package.module:Class"``: the module is imported and the class (or any callable) built;
+   `register_controller`);
+2. ``"package.module:Class"``: the module is imported and the class (or any callable) taken;
 3. a name published by an installed package in the entry-point group ``fesloop.controllers``
    (``[project.entry-points."fesloop.controllers"] mine = "mypkg.ctrl:MyController"``).
 
-For 2 and 3 a class with a ``from_config(params, *, subject, source)`` classmethod is built with
-it; any other is called with the table's other entries as keyword arguments, plus
-``subject=`` (the `Subject`) if its signature takes one. Keys it does not take, missing
-required ones, non-finite numbers and values that contradict a plain annotation (float, int,
-bool, str) are `UserError`s naming the key. The object must have ``update`` and ``reset``; it is
-wrapped in a `ContractGuard` that supplies ``name``, ``terms`` and ``seed_from`` when missing
-and keeps its output within the contract (shape (4,), finite, in [0, 1]).
+The table's other entries are the controller's parameters, checked by `parse_controller` (when
+the session config is loaded, before any process starts) against the controller's own schema
+(`fesloop.schema`), so that every mistake reads ``<file>: controller.<key>: expected ..., got
+...``:
+
+- a registered name's schema is the ``config`` it was registered with (a `fesloop.schema.Table`);
+- a class for 2 and 3 may declare one as its ``Config`` attribute (as `PIDController` does); it
+  is then built with ``Class.from_config(params, subject=..., source=...)`` if it has that
+  classmethod, else ``Class(**params)``;
+- any other class or factory has its signature read instead: a keyword parameter is a key
+  (required when it has no default; a plain annotation float, int, bool or str is checked),
+  ``subject=`` (the `Subject`) is passed if it takes one and is not a key, and ``**kwargs``
+  takes any other key.
+
+The object must have ``update`` and ``reset``; one from 2 or 3 is wrapped in a `ContractGuard`
+that supplies ``name``, ``terms`` and ``seed_from`` when missing and keeps its output within the
+contract (shape (4,), finite, in [0, 1]).
 """
 
 from __future__ import annotations
@@ -24,34 +33,41 @@ import importlib
 import inspect
 import math
 import typing
+from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any, Callable
 
+import msgspec
 import numpy as np
 
-from fesloop.controllers import _config as check
 from fesloop.controllers.base import Controller, JointSample, ReferenceSample, is_finite_sample, is_valid_period
-from fesloop.controllers.feedforward import FeedforwardController
-from fesloop.controllers.pid import PIDController
-from fesloop.controllers.pid_feedforward import PIDFeedforwardController
+from fesloop.controllers.feedforward import FeedforwardConfig, FeedforwardController
+from fesloop.controllers.pid import PIDConfig, PIDController
+from fesloop.controllers.pid_feedforward import PIDFeedforwardConfig, PIDFeedforwardController
 from fesloop.errors import UserError
+from fesloop.schema import Table, check_finite, error, parse
 
-__all__ = ["build_controller", "register_controller", "known_controllers", "ContractGuard",
-           "ENTRY_POINT_GROUP"]
+__all__ = ["build_controller", "parse_controller", "register_controller", "known_controllers", "ContractGuard",
+           "ControllerSpec", "ENTRY_POINT_GROUP"]
 
 ENTRY_POINT_GROUP = "fesloop.controllers"
+TABLE = "controller"
 
 Factory = Callable[..., Controller]
-_REGISTRY: dict[str, Factory] = {}
+_REGISTRY: dict[str, tuple[Factory, type | None]] = {}
 
 
-def register_controller(name: str, factory: Factory, *, replace: bool = False) -> None:
-    """Register a built-in: ``factory(params: dict, *, subject, source: str) -> Controller``."""
+def register_controller(name: str, factory: Factory, *, config: type | None = None, replace: bool = False) -> None:
+    """Register a built-in: ``factory(params, *, subject, source) -> Controller``.
+
+    config: the `fesloop.schema.Table` of its parameters; `params` is then that parsed table
+    (checked when the session is loaded), else the table as a dict (checked by the factory).
+    """
     if not isinstance(name, str) or not name or ":" in name:
         raise ValueError(f"register_controller: a name without ':' is needed, got {name!r}")
     if name in _REGISTRY and not replace:
         raise ValueError(f"register_controller: {name!r} is already registered")
-    _REGISTRY[name] = factory
+    _REGISTRY[name] = (factory, config)
 
 
 def known_controllers() -> list[str]:
@@ -61,48 +77,70 @@ def known_controllers() -> list[str]:
     return names
 
 
-def build_controller(table: dict, *, subject=None, source: str = "[controller]") -> Controller:
-    """The controller a [controller] table describes; a `UserError` naming the key otherwise."""
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A checked [controller] table: its ``type``, the parsed parameters and how to build it.
+
+    params: the controller's parsed `Table` (or, for a factory registered without a schema, the
+    table as a dict); build(params, subject) makes the controller.
+    """
+
+    kind: str
+    params: Any
+    source: str
+    build: Callable[[Any, Any], Controller]
+
+
+def parse_controller(table: dict, *, source: str = "<config>") -> ControllerSpec:
+    """Check a [controller] table against its controller's schema, without building it."""
     if not isinstance(table, dict):
-        raise UserError(f"{source}: expected a table, got {table!r}")
+        raise error(source, TABLE, "a table", table)
+    wanted = f"one of {', '.join(known_controllers())} or \"package.module:Class\""
     if "type" not in table:
-        raise UserError(f"{source} type: missing (expected one of {', '.join(known_controllers())}, "
-                        f"or \"package.module:Class\")")
+        raise error(source, f"{TABLE}.type", wanted)
     kind = table["type"]
     if not isinstance(kind, str) or not kind.strip():
-        raise UserError(f"{source} type: expected a string, got {kind!r}")
+        raise error(source, f"{TABLE}.type", wanted, kind)
     params = {key: value for key, value in table.items() if key != "type"}
     if kind in _REGISTRY:
-        return _REGISTRY[kind](params, subject=subject, source=source)
+        factory, config = _REGISTRY[kind]
+        if config is not None:
+            params = parse(config, params, source=source, table=TABLE)
+        return ControllerSpec(kind, params, source, lambda p, subject: factory(p, subject=subject, source=source))
     if ":" in kind:
         target = _import(kind, source)
     else:
         found = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == kind]
         if not found:
-            raise UserError(f"{source} type: unknown controller {kind!r} (known: {', '.join(known_controllers())}; "
-                            f"or give \"package.module:Class\")")
+            raise error(source, f"{TABLE}.type", wanted, kind)
         try:
             target = found[0].load()
-        except Exception as error:  # noqa: BLE001 - any import failure is the user's to fix
-            raise UserError(f"{source} type: entry point {kind!r} ({found[0].value}) does not load: "
-                            f"{type(error).__name__}: {error}") from None
-    return ContractGuard(_construct(target, params, subject, source, kind), kind)
+        except Exception as err:  # noqa: BLE001 - any import failure is the user's to fix
+            raise error(source, f"{TABLE}.type", f"an entry point that loads ({found[0].value}: "
+                        f"{type(err).__name__}: {err})", kind) from None
+    return _plugin(target, params, source, kind)
+
+
+def build_controller(table: dict | ControllerSpec, *, subject=None, source: str = "<config>") -> Controller:
+    """The controller a [controller] table (or its parsed `ControllerSpec`) describes."""
+    spec = table if isinstance(table, ControllerSpec) else parse_controller(table, source=source)
+    return spec.build(spec.params, subject)
 
 
 def _import(path: str, source: str):
+    key = f"{TABLE}.type"
     module_name, _, attribute = path.partition(":")
     if not module_name or not attribute:
-        raise UserError(f"{source} type: expected \"package.module:Class\", got {path!r}")
+        raise error(source, key, "\"package.module:Class\"", path)
     try:
         target = importlib.import_module(module_name)
-    except ModuleNotFoundError as error:
-        raise UserError(f"{source} type: module {module_name!r} does not import ({error})") from None
-    except Exception as error:  # noqa: BLE001 - a broken user module
-        raise UserError(f"{source} type: module {module_name!r} does not import "
-                        f"({type(error).__name__}: {error})") from None
+    except Exception as err:  # noqa: BLE001 - a missing or broken user module
+        reason = str(err) if isinstance(err, ModuleNotFoundError) else f"{type(err).__name__}: {err}"
+        raise error(source, key, f"a module that imports (module {module_name!r}: {reason})", path) from None
     for part in attribute.split("."):
         if not hasattr(target, part):
-            raise UserError(f"{source} type: module {module_name!r} has no attribute {attribute!r}")
+            raise error(source, key, f"a class or factory in module {module_name!r} (it has no attribute "
+                        f"{attribute!r})", path)
         target = getattr(target, part)
     return target
 
@@ -111,78 +149,84 @@ def _missing_protocol(obj) -> list[str]:
     return [name for name in ("update", "reset") if not callable(getattr(obj, name, None))]
 
 
-def _construct(target, params: dict, subject, source: str, kind: str):
+def _plugin(target, params: dict, source: str, kind: str) -> ControllerSpec:
+    key = f"{TABLE}.type"
     if not callable(target):
-        raise UserError(f"{source} type: {kind!r} is not a class or factory (got {type(target).__name__})")
+        raise error(source, key, f"a class or factory (got a {type(target).__name__})", kind)
     if isinstance(target, type) and _missing_protocol(target):
-        raise UserError(f"{source} type: {kind} does not satisfy the Controller protocol "
-                        f"(missing {', '.join(_missing_protocol(target))})")
-    _check_finite(params, source)
-    if callable(getattr(target, "from_config", None)):
-        controller = target.from_config(params, subject=subject, source=source)
+        raise error(source, key, f"a Controller (missing {', '.join(_missing_protocol(target))})", kind)
+    schema = getattr(target, "Config", None)
+    if isinstance(schema, type) and issubclass(schema, msgspec.Struct):
+        parsed = parse(schema, params, source=source, table=TABLE)
+        if callable(getattr(target, "from_config", None)):
+            make = lambda p, subject: target.from_config(p, subject=subject, source=source)  # noqa: E731
+        else:
+            make = lambda p, subject: target(**msgspec.structs.asdict(p))  # noqa: E731
+    elif callable(getattr(target, "from_config", None)):
+        check_finite(params, source=source, table=TABLE)        # the rest is checked when it is built
+        parsed = params
+        make = lambda p, subject: target.from_config(dict(p), subject=subject, source=source)  # noqa: E731
     else:
-        controller = _call(target, params, subject, source, kind)
+        parsed, make = _from_signature(target, params, source, kind)
+    return ControllerSpec(kind, parsed, source, lambda p, subject: ContractGuard(_checked(make(p, subject), kind,
+                                                                                          source), kind))
+
+
+def _checked(controller, kind: str, source: str):
     if _missing_protocol(controller):
-        raise UserError(f"{source} type: {kind} built a {type(controller).__name__}, which does not satisfy the "
-                        f"Controller protocol (missing {', '.join(_missing_protocol(controller))})")
+        raise error(source, f"{TABLE}.type", f"a factory of a Controller (it built a {type(controller).__name__}, "
+                    f"missing {', '.join(_missing_protocol(controller))})", kind)
     return controller
 
 
-def _call(target, params: dict, subject, source: str, kind: str):
+_PLAIN = (float, int, bool, str)
+
+
+def _from_signature(target, params: dict, source: str, kind: str):
+    """A schema read from `target`'s signature: its keyword parameters are the keys."""
     try:
         signature = inspect.signature(target)
     except (TypeError, ValueError):
         signature = None
-    kwargs = dict(params)
-    if signature is not None:
-        accepted = {name: p for name, p in signature.parameters.items()
-                    if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
-        var_keyword = any(p.kind is p.VAR_KEYWORD for p in signature.parameters.values())
-        configurable = [name for name in accepted if name != "subject"]
-        for key in params:
-            if key == "subject" or (key not in accepted and not var_keyword):
-                raise UserError(f"{source} {key}: unknown key (expected {', '.join(configurable) or 'no keys'})")
-        for name, p in accepted.items():
-            if name != "subject" and p.default is p.empty and name not in params:
-                raise UserError(f"{source} {name}: missing (required by {kind})")
-        if "subject" in accepted or var_keyword:
+    if signature is None:
+        check_finite(params, source=source, table=TABLE)
+        return params, lambda p, subject: _call(target, dict(p), kind, source)
+    try:
+        hints = typing.get_type_hints(target.__init__ if isinstance(target, type) else target)
+    except Exception:  # noqa: BLE001 - unresolvable annotations are simply not checked
+        hints = {}
+    accepted = [p for p in signature.parameters.values()
+                if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name != "subject"]
+    var_keyword = any(p.kind is p.VAR_KEYWORD for p in signature.parameters.values())
+    takes_subject = "subject" in signature.parameters or var_keyword
+    fields = []
+    for p in sorted(accepted, key=lambda p: p.default is not p.empty):   # required ones first
+        kind_of = hints.get(p.name) if hints.get(p.name) in _PLAIN else Any
+        fields.append((p.name, kind_of) if p.default is p.empty else (p.name, kind_of, p.default))
+    schema = msgspec.defstruct(f"{getattr(target, '__name__', 'Controller')}Params", fields, bases=(Table,),
+                               frozen=True, forbid_unknown_fields=not var_keyword)
+    known = {p.name for p in accepted}
+    parsed = parse(schema, {k: v for k, v in params.items() if k in known or not var_keyword}, source=source,
+                   table=TABLE)
+    extra = {k: v for k, v in params.items() if k not in known} if var_keyword else {}
+    check_finite(extra, source=source, table=TABLE)
+
+    def make(p, subject):
+        kwargs = {name: getattr(p, name) for name in known if name in params} | extra
+        if takes_subject:
             kwargs["subject"] = subject
-        _check_annotations(target, params, source)
+        return _call(target, kwargs, kind, source)
+    return parsed, make
+
+
+def _call(target, kwargs: dict, kind: str, source: str):
     try:
         return target(**kwargs)
     except UserError:
         raise
-    except (TypeError, ValueError) as error:
-        raise UserError(f"{source} type: {kind} rejected its parameters: {error}") from None
-
-
-def _check_finite(value, source: str, key: str = "") -> None:
-    if isinstance(value, dict):
-        for sub, item in value.items():
-            _check_finite(item, check.subtable(source, key) if key else source, sub)
-    elif isinstance(value, list):
-        for index, item in enumerate(value):
-            _check_finite(item, source, f"{key}[{index}]")
-    elif isinstance(value, float) and not math.isfinite(value):
-        raise UserError(f"{source} {key}: expected a finite number, got {value!r}")
-
-
-_PLAIN = {float: ((int, float), "a number"), int: ((int,), "an integer"), bool: ((bool,), "true or false"),
-          str: ((str,), "a string")}
-
-
-def _check_annotations(target, params: dict, source: str) -> None:
-    try:
-        hints = typing.get_type_hints(target.__init__ if isinstance(target, type) else target)
-    except Exception:  # noqa: BLE001 - unresolvable annotations are simply not checked
-        return
-    for key, value in params.items():
-        rule = _PLAIN.get(hints.get(key))
-        if rule is None:
-            continue
-        types, wanted = rule
-        if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
-            raise UserError(f"{source} {key}: expected {wanted}, got {value!r}")
+    except (TypeError, ValueError) as err:
+        given = {k: v for k, v in kwargs.items() if k != "subject"}
+        raise error(source, TABLE, f"parameters that {kind} accepts ({err})", given) from None
 
 
 class ContractGuard:
@@ -231,7 +275,6 @@ class ContractGuard:
         return f"ContractGuard({self.inner!r})"
 
 
-register_controller("pid", lambda params, *, subject=None, source="[controller]":
-                    PIDController.from_config(params, subject=subject, source=source))
-register_controller("feedforward", FeedforwardController.from_config)
-register_controller("pid+feedforward", PIDFeedforwardController.from_config)
+register_controller("pid", PIDController.from_config, config=PIDConfig)
+register_controller("feedforward", FeedforwardController.from_config, config=FeedforwardConfig)
+register_controller("pid+feedforward", PIDFeedforwardController.from_config, config=PIDFeedforwardConfig)

@@ -34,7 +34,8 @@ from msgspec import Meta, inspect as mi
 
 from fesloop.errors import UserError
 
-__all__ = ["Table", "number", "integer", "parse", "invalid", "error", "unknown_key", "read_toml", "expected"]
+__all__ = ["Table", "number", "integer", "parse", "check_finite", "invalid", "error", "unknown_key", "read_toml",
+           "expected"]
 
 
 class Table(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -108,6 +109,13 @@ def parse(kind: type, data, *, source: str, table: str = ""):
         return msgspec.convert(data, kind)
     except msgspec.ValidationError as err:
         raise _user_error(str(err), info, data, source, table) from None
+
+
+def check_finite(data, *, source: str, table: str = "") -> None:
+    """For a table without a schema: only that no number in it is NaN or infinite."""
+    bad = _non_finite(data, ())
+    if bad is not None:
+        raise error(source, _join(table, bad[0]), "a finite number", bad[1])
 
 
 @functools.lru_cache(maxsize=None)
@@ -264,4 +272,6 @@ def _describe(info, finite: bool = False) -> str:
         return "a list of strings" if isinstance(_unwrap(bare.item_type)[0], mi.StrType) else "a list"
     if isinstance(bare, (mi.StructType, mi.DictType, mi.UnionType)):
         return "a table"
+    if isinstance(bare, mi.AnyType):
+        return "a finite number" if finite else "a value"
     return "a valid value"

@@ -30,6 +30,7 @@ and the nodes take the parsed objects.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -236,19 +237,14 @@ def load_session(path: str | Path, *, check_parts: bool = True) -> SessionConfig
                            stimulator_backend=stimulator.backend, recorder=recorder, zenoh=zenoh_settings,
                            stimulator_config=stimulator, reference_config=parse_reference(top.reference, source=source))
     if check_parts:
+        from fesloop.controllers.registry import parse_controller
         from fesloop.leg import load_subject
 
         subjects = {name: load_subject(name) for name in dict.fromkeys((model, plant.model))}
-        config = _replace(config, subjects=subjects)
+        config = dataclasses.replace(config, subjects=subjects,
+                                     controller_spec=parse_controller(top.controller, source=source))
         config.reference()          # reads a file reference: a bad CSV is found now
-        build_controller(config)
     return config
-
-
-def _replace(config: SessionConfig, **changes) -> SessionConfig:
-    import dataclasses
-
-    return dataclasses.replace(config, **changes)
 
 
 def _endpoints(value) -> tuple[str, ...]:
@@ -256,10 +252,12 @@ def _endpoints(value) -> tuple[str, ...]:
 
 
 def build_controller(config: SessionConfig, subject=None):
+    """The session's controller from its parsed [controller] table; subject: the controller's
+    model (default: the session's)."""
     from fesloop.controllers.registry import build_controller as build
 
-    return build(config.controller, subject=subject if subject is not None else config.controller_subject(),
-                 source=f"{config.path}: [controller]")
+    return build(config.controller_spec or config.controller, source=str(config.path),
+                 subject=subject if subject is not None else config.controller_subject())
 
 
 def build_stimulator(config: SessionConfig):

@@ -20,6 +20,8 @@ from hypothesis import strategies as st
 
 from fesloop.controllers import (CO_CONTRACTION_HIP_GAINS, CO_CONTRACTION_KNEE_GAINS, ContractGuard, JointGains,
                                  JointSample, PIDController, ReferenceSample, build_controller, register_controller)
+from fesloop.controllers.registry import parse_controller
+from fesloop.schema import Table, number
 from fesloop.controllers import registry
 from fesloop.errors import UserError
 from fesloop.leg import LegSimulator, initial_state
@@ -293,7 +295,8 @@ def test_a_factory_function_and_an_entry_point(user_module, monkeypatch):
                         lambda group: [point] if group == registry.ENTRY_POINT_GROUP else [])
     assert build_controller({"type": "knee-p", "gain": 2.0}).inner.gain == 2.0
     assert "knee-p" in registry.known_controllers()
-    with pytest.raises(UserError, match=r"\[controller\] type: unknown controller 'nope' \(known: pid, feedforward, pid\+feedforward, knee-p"):
+    with pytest.raises(UserError, match=r"controller\.type: expected one of pid, feedforward, pid\+feedforward, knee-p "
+                                        r"or \"package\.module:Class\", got 'nope'$"):
         build_controller({"type": "nope"})
 
 
@@ -306,55 +309,100 @@ def test_register_controller(monkeypatch):
         return PIDController(**params, source=source)
 
     register_controller("feedforward-test", factory)
-    controller = build_controller({"type": "feedforward-test", "co_contraction": 0.05}, source="s.toml [controller]")
+    controller = build_controller({"type": "feedforward-test", "co_contraction": 0.05}, source="s.toml")
     assert isinstance(controller, PIDController) and controller.co_contraction == 0.05
-    assert seen == {"params": {"co_contraction": 0.05}, "source": "s.toml [controller]"}
+    assert seen == {"params": {"co_contraction": 0.05}, "source": "s.toml"}
+    # with a schema, the factory gets the parsed table, and a mistake is found without building
+    register_controller("pid-test", lambda params, *, subject=None, source="": PIDController.from_config(params),
+                        config=PIDController.Config)
+    spec = parse_controller({"type": "pid-test", "knee": {"kp": 2.0}}, source="s.toml")
+    assert isinstance(spec.params, PIDController.Config) and spec.params.knee.kp == 2.0
+    assert build_controller(spec).knee_gains.kp == 2.0
+    with pytest.raises(UserError, match=r"^s\.toml: controller\.knee\.kp: expected a number >= 0 \(1/rad\), got -2$"):
+        parse_controller({"type": "pid-test", "knee": {"kp": -2}}, source="s.toml")
     with pytest.raises(ValueError):
         register_controller("feedforward-test", factory)
     with pytest.raises(ValueError):
         register_controller("a:b", factory)
 
 
+T = r"^<config>: controller\.type: expected "
+
+
 @pytest.mark.parametrize("table, message", [
-    ({"type": "pid", "knee": {"kpp": 1.0}}, r"^\[controller\.knee\] kpp: unknown key \(expected kp, ki, kd, bias\)$"),
-    ({"type": "pid", "hip": {"kd": -0.1}}, r"^\[controller\.hip\] kd: expected a number >= 0 \(s/rad\), got -0\.1$"),
-    ({"type": "pid", "knee": {"ki": math.inf}}, r"^\[controller\.knee\] ki: expected a number >= 0"),
-    ({"type": "pid", "knee": {"kp": "2"}}, r"^\[controller\.knee\] kp: expected a number"),
-    ({"type": "pid", "knee": {"kp": True}}, r"^\[controller\.knee\] kp: expected a number"),
-    ({"type": "pid", "knee": 3}, r"^\[controller\] knee: expected a table"),
-    ({"type": "pid", "gains": 1}, r"^\[controller\] gains: unknown key \(expected hip, knee, derivative_filter_s"),
-    ({"type": "pid", "output_limit": 1.5}, r"^\[controller\] output_limit: expected a number in \(0, 1\]"),
-    ({"type": "pid", "derivative_filter_s": math.nan}, r"^\[controller\] derivative_filter_s: expected"),
-    ({"type": "pid", "anti_windup": 1}, r"^\[controller\] anti_windup: expected true or false"),
-    ({"type": "pid", "derivative_on": "setpoint"}, r"^\[controller\] derivative_on: expected one of"),
-    ({}, r"^\[controller\] type: missing \(expected one of pid"),
-    ({"type": 3}, r"^\[controller\] type: expected a string"),
-    ({"type": "fuzzy"}, r"^\[controller\] type: unknown controller 'fuzzy' \(known: pid"),
-    ({"type": "no_such_package.ctrl:X"}, r"^\[controller\] type: module 'no_such_package\.ctrl' does not import"),
-    ({"type": "math:NoSuchClass"}, r"^\[controller\] type: module 'math' has no attribute 'NoSuchClass'$"),
-    ({"type": ":X"}, r"^\[controller\] type: expected \"package\.module:Class\""),
-    ({"type": "math:pi"}, r"^\[controller\] type: 'math:pi' is not a class or factory"),
+    ({"type": "pid", "knee": {"kpp": 1.0}},
+     r"^<config>: controller\.knee\.kpp: expected one of kp, ki, kd, bias, got an unknown key \(did you mean kp\?\)$"),
+    ({"type": "pid", "hip": {"kd": -0.1}}, r"^<config>: controller\.hip\.kd: expected a number >= 0 \(s/rad\), got -0\.1$"),
+    ({"type": "pid", "knee": {"ki": math.inf}}, r"^<config>: controller\.knee\.ki: expected a number >= 0 .*got inf$"),
+    ({"type": "pid", "knee": {"kp": "2"}}, r"^<config>: controller\.knee\.kp: expected a number >= 0 .*got '2'$"),
+    ({"type": "pid", "knee": {"kp": True}}, r"^<config>: controller\.knee\.kp: expected a number .*got True$"),
+    ({"type": "pid", "knee": 3}, r"^<config>: controller\.knee: expected a table, got 3$"),
+    ({"type": "pid", "gains": 1}, r"^<config>: controller\.gains: expected one of hip, knee, derivative_filter_s, .*, "
+                                  r"got an unknown key$"),
+    ({"type": "pid", "output_limit": 1.5}, r"^<config>: controller\.output_limit: expected a number in \(0, 1\]"),
+    ({"type": "pid", "co_contraction": 0.5, "output_limit": 0.4},
+     r"^<config>: controller\.co_contraction: expected a number in \[0, 0\.4\), got 0\.5$"),
+    ({"type": "pid", "derivative_filter_s": math.nan}, r"^<config>: controller\.derivative_filter_s: expected .*got nan$"),
+    ({"type": "pid", "anti_windup": 1}, r"^<config>: controller\.anti_windup: expected true or false, got 1$"),
+    ({"type": "pid", "derivative_on": "setpoint"}, r"^<config>: controller\.derivative_on: expected one of"),
+    ({}, T + r"one of pid, .*, got nothing \(missing key\)$"),
+    ({"type": 3}, T + r"one of pid, .*, got 3$"),
+    ({"type": "fuzzy"}, T + r"one of pid, feedforward, pid\+feedforward .*, got 'fuzzy'$"),
+    ({"type": "no_such_package.ctrl:X"}, T + r"a module that imports \(module 'no_such_package\.ctrl': .*\), "
+                                         r"got 'no_such_package\.ctrl:X'$"),
+    ({"type": "math:NoSuchClass"}, T + r"a class or factory in module 'math' .*, got 'math:NoSuchClass'$"),
+    ({"type": ":X"}, T + r"\"package\.module:Class\", got ':X'$"),
+    ({"type": "math:pi"}, T + r"a class or factory \(got a float\), got 'math:pi'$"),
 ])
 def test_bad_controller_tables_name_the_key(table, message):
     with pytest.raises(UserError, match=message) as error:
-        build_controller(table)
+        parse_controller(table)
     assert "\n" not in str(error.value)
 
 
 @pytest.mark.parametrize("extra, message", [
-    ({"type": "{m}:NoUpdate"}, r"^\[controller\] type: \S+:NoUpdate does not satisfy the Controller protocol "
-                               r"\(missing update\)$"),
-    ({"type": "{m}:KneeP"}, r"^\[controller\] gain: missing \(required by \S+:KneeP\)$"),
-    ({"type": "{m}:KneeP", "gain": 1.0, "gian": 2}, r"^\[controller\] gian: unknown key \(expected gain, bias\)$"),
-    ({"type": "{m}:KneeP", "gain": "high"}, r"^\[controller\] gain: expected a number, got 'high'$"),
-    ({"type": "{m}:KneeP", "gain": math.nan}, r"^\[controller\] gain: expected a finite number, got nan$"),
-    ({"type": "{m}:KneeP", "gain": 1.0, "subject": "x"}, r"^\[controller\] subject: unknown key"),
+    ({"type": "{m}:NoUpdate"}, T + r"a Controller \(missing update\), got '\S+:NoUpdate'$"),
+    ({"type": "{m}:KneeP"}, r"^<config>: controller\.gain: expected a finite number, got nothing \(missing key\)$"),
+    ({"type": "{m}:KneeP", "gain": 1.0, "gian": 2},
+     r"^<config>: controller\.gian: expected one of gain, bias, got an unknown key \(did you mean gain\?\)$"),
+    ({"type": "{m}:KneeP", "gain": "high"}, r"^<config>: controller\.gain: expected a finite number, got 'high'$"),
+    ({"type": "{m}:KneeP", "gain": math.nan}, r"^<config>: controller\.gain: expected a finite number, got nan$"),
+    ({"type": "{m}:KneeP", "gain": 1.0, "subject": "x"}, r"^<config>: controller\.subject: expected one of gain, bias"),
 ])
 def test_bad_user_controllers_name_the_key(user_module, extra, message):
     table = {key: value.format(m=user_module) if isinstance(value, str) and key == "type" else value
              for key, value in extra.items()}
     with pytest.raises(UserError, match=message):
-        build_controller(table, source="[controller]")
+        parse_controller(table)
+
+
+class Hold(Table, frozen=True):
+    level: number(ge=0, le=1, unit="level") = 0.1
+
+
+def test_a_plugin_may_declare_its_parameters_as_a_schema(user_module, default_subject):
+    """A class with a `Config` Table is checked by it (bounds, units) before it is built."""
+    module = sys.modules.get(user_module) or __import__(user_module)
+
+    class Holder:
+        Config = Hold
+
+        def __init__(self, level):
+            self.level = level
+
+        def reset(self):
+            pass
+
+        def update(self, t, state, reference, dt):
+            return np.array([0.0, 0.0, self.level, 0.0])
+
+    module.Holder = Holder
+    with pytest.raises(UserError, match=r"^s\.toml: controller\.level: expected a number in \[0, 1\] \(level\), got 2$"):
+        parse_controller({"type": f"{user_module}:Holder", "level": 2}, source="s.toml")
+    spec = parse_controller({"type": f"{user_module}:Holder", "level": 0.4}, source="s.toml")
+    assert spec.params == Hold(level=0.4)
+    out = build_controller(spec, subject=default_subject).update(0.0, JointSample(0.0, 0.0), ReferenceSample(0.0, 0.0), DT)
+    np.testing.assert_allclose(out, [0, 0, 0.4, 0])
 
 
 def test_the_guard_keeps_a_broken_user_controller_within_the_contract(user_module):
@@ -373,5 +421,5 @@ def test_pid_by_import_path_is_the_same_as_by_name():
     by_path = build_controller({"type": "fesloop.controllers.pid:PIDController", "knee": {"kp": 1.0}})
     by_name = build_controller({"type": "pid", "knee": {"kp": 1.0}})
     assert repr(by_path.inner) == repr(by_name)
-    with pytest.raises(UserError, match=r"^\[controller\.knee\] kpp: unknown key"):
+    with pytest.raises(UserError, match=r"^<config>: controller\.knee\.kpp: expected one of kp, ki, kd, bias"):
         build_controller({"type": "fesloop.controllers.pid:PIDController", "knee": {"kpp": 1.0}})

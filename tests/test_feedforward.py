@@ -317,12 +317,13 @@ def test_file_reference_paths_resolve_relative_to_the_config(tmp_path, monkeypat
     ({"path": "ref.csv"}, "time,knee_angle\n0,0\n1,0,3\n2,0\n3,0\n", r"ref\.csv: line 3: 3 fields, the header has 2"),
     ({"path": "ref.csv"}, "", r"ref\.csv: empty reference file"),
     ({"path": "ref.csv", "perod_s": 4.0}, "time,knee_angle\n0,0\n1,0\n2,0\n3,0\n",
-     r"unknown key reference\.knee\.perod_s"),
+     r"reference\.knee\.perod_s: expected one of path, period_s, repeat, start_s, got an unknown key "
+     r"\(did you mean period_s\?\)$"),
     ({"path": "ref.csv", "period_s": 0.0}, "time,knee_angle\n0,0\n1,0\n2,0\n3,0\n",
      r"reference\.knee\.period_s: expected a number > 0"),
     ({"path": "ref.csv", "repeat": "yes"}, "time,knee_angle\n0,0\n1,0\n2,0\n3,0\n",
      r"reference\.knee\.repeat: expected true or false"),
-    ({}, None, r"missing key reference\.knee\.path"),
+    ({}, None, r"reference\.knee\.path: expected a CSV file name, got nothing \(missing key\)$"),
 ])
 def test_bad_file_references_name_the_key_and_the_file(tmp_path, table, file_text, message):
     if file_text is not None:
@@ -386,18 +387,18 @@ def test_the_registry_builds_both(default_subject):
 
 
 @pytest.mark.parametrize("table, message", [
-    ({"type": "feedforward", "co_contration": 0.1}, r"^s\.toml \[controller\] co_contration: unknown key"),
-    ({"type": "feedforward", "co_contraction": 1.0}, r"^s\.toml \[controller\] co_contraction: expected a number in"),
-    ({"type": "feedforward", "derivative_step_s": -1}, r"^s\.toml \[controller\] derivative_step_s: expected"),
-    ({"type": "feedforward", "invert_activation": 1}, r"^s\.toml \[controller\] invert_activation: expected true"),
+    ({"type": "feedforward", "co_contration": 0.1}, r"^s\.toml: controller\.co_contration: expected one of .*got an unknown key \(did you mean co_contraction\?\)$"),
+    ({"type": "feedforward", "co_contraction": 1.0}, r"^s\.toml: controller\.co_contraction: expected a number in"),
+    ({"type": "feedforward", "derivative_step_s": -1}, r"^s\.toml: controller\.derivative_step_s: expected"),
+    ({"type": "feedforward", "invert_activation": 1}, r"^s\.toml: controller\.invert_activation: expected true"),
     ({"type": "pid+feedforward", "feedforward": {"co_contraction": 0.1}},
-     r"^s\.toml \[controller\.feedforward\] co_contraction: unknown key"),
-    ({"type": "pid+feedforward", "feedforward": 3}, r"^s\.toml \[controller\] feedforward: expected a table"),
-    ({"type": "pid+feedforward", "knee": {"kpp": 1}}, r"^s\.toml \[controller\.knee\] kpp: unknown key"),
+     r"^s\.toml: controller\.feedforward\.co_contraction: expected one of .*got an unknown key$"),
+    ({"type": "pid+feedforward", "feedforward": 3}, r"^s\.toml: controller\.feedforward: expected a table"),
+    ({"type": "pid+feedforward", "knee": {"kpp": 1}}, r"^s\.toml: controller\.knee\.kpp: expected one of kp, ki, kd, bias"),
 ])
 def test_bad_feedforward_tables_name_the_key(default_subject, table, message):
     with pytest.raises(UserError, match=message):
-        build_controller(table, subject=default_subject, source="s.toml [controller]")
+        build_controller(table, subject=default_subject, source="s.toml")
 
 
 # --- the prefilter: a feasible reference (two degrees of freedom) ------------------------------------
@@ -478,14 +479,14 @@ def test_the_prefilter_is_the_critically_damped_step_response_and_nothing_on_a_s
 
 
 @pytest.mark.parametrize("table, message", [
-    ({"type": "feedforward", "prefilter_hz": -1.0}, r"^s\.toml \[controller\] prefilter_hz: expected a number in"),
-    ({"type": "feedforward", "prefilter_order": 5}, r"^s\.toml \[controller\] prefilter_order: expected one of"),
+    ({"type": "feedforward", "prefilter_hz": -1.0}, r"^s\.toml: controller\.prefilter_hz: expected a number in"),
+    ({"type": "feedforward", "prefilter_order": 5}, r"^s\.toml: controller\.prefilter_order: expected one of 2, 3, 4, got 5$"),
     ({"type": "pid+feedforward", "feedforward": {"prefilter_hz": "fast"}},
-     r"^s\.toml \[controller\.feedforward\] prefilter_hz: expected a number"),
+     r"^s\.toml: controller\.feedforward\.prefilter_hz: expected a number"),
 ])
 def test_bad_prefilter_keys_name_the_key(default_subject, table, message):
     with pytest.raises(UserError, match=message):
-        build_controller(table, subject=default_subject, source="s.toml [controller]")
+        build_controller(table, subject=default_subject, source="s.toml")
 
 
 def test_the_prefilter_key_reaches_the_feedforward(default_subject):

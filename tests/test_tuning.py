@@ -306,4 +306,4 @@ def test_a_controller_without_pid_exits_2_naming_the_type(work, capsys, monkeypa
                     encoding="utf-8")
     assert main(["tune", str(path)]) == 2
     err = capsys.readouterr().err
-    assert "[controller] type" in err and "bang_bang:BangBang" in err
+    assert f"{path}: controller.type: expected" in err and "bang_bang:BangBang" in err

@@ -26,9 +26,9 @@ def run(args: argparse.Namespace) -> int:
     from fesloop.msgs.codec import decode
     from fesloop.msgs.types import ControllerSwap
     from fesloop.nodes.bus import NodeBus, ZenohSettings
-    from fesloop.tomlcheck import load_toml
+    from fesloop.schema import read_toml
 
-    data = load_toml(args.controller, "controller file")
+    data, _ = read_toml(args.controller, "controller file")
     table = data.get("controller", data)
     if not isinstance(table, dict) or "type" not in table:
         raise UserError(f"{args.controller}: expected a [controller] table with a type")
