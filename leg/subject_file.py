@@ -28,8 +28,8 @@ from fesloop.leg.parameters import (JOINTS, MUSCLES, EffectConfig, Muscle, Muscl
                                     PassiveJoint, Segment, Subject)
 from fesloop.schema import Table, invalid, number, parse, read_toml
 
-__all__ = ["load_subject", "parse_subject", "dump_subject", "save_subject", "default_subject_path",
-           "SubjectTable"]
+__all__ = ["load_subject", "parse_subject", "dump_subject", "save_subject", "update_subject_text",
+           "default_subject_path", "SubjectTable"]
 
 _SEGMENT_KEYS = ("mass", "length", "com", "inertia")
 Finite = number()
@@ -177,6 +177,38 @@ def dump_subject(subject: Subject) -> str:
         lines.extend(f"{key} = {_number(value)}" for key, value in effect.params)
         lines.append("")
     return "\n".join(lines)
+
+
+def update_subject_text(text: str, subject: Subject, *, source: str = "<subject>") -> str:
+    """The subject file `text` with its values set to `subject`'s, keeping its comments and
+    layout (a value that did not change keeps its spelling, e.g. 0.430); `parse_subject` of the
+    result is `subject`."""
+    import tomllib
+
+    import tomlkit
+
+    document = tomlkit.parse(text)
+    _update(document, tomllib.loads(dump_subject(subject)))
+    updated = tomlkit.dumps(document)
+    if parse_subject(tomllib.loads(updated), source=source) != subject:   # a guard on tomlkit's writing
+        raise ValueError(f"{source}: the updated subject file does not read back as the subject")
+    return updated
+
+
+def _update(document, values: dict) -> None:
+    import tomlkit
+
+    for key in [k for k in document if k not in values]:
+        del document[key]                              # e.g. an effect the subject no longer has
+    for key, value in values.items():
+        if isinstance(value, dict) and key in document and isinstance(document[key], dict):
+            _update(document[key], value)
+        elif key not in document:
+            document[key] = value
+        elif document[key].unwrap() != value:
+            old, new = document[key], tomlkit.item(value)
+            new.trivia.comment_ws, new.trivia.comment = old.trivia.comment_ws, old.trivia.comment   # keep "# ..."
+            document[key] = new
 
 
 def save_subject(subject: Subject, path: str | Path) -> Path:

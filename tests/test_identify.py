@@ -362,6 +362,9 @@ def test_fit_writes_a_subject_that_differs_only_in_the_fitted_keys(good_runs, na
     assert fitted.name == load_subject(DEFAULT).name
     before = _flatten(tomllib.loads(DEFAULT.read_text(encoding="utf-8")))
     after = _flatten(tomllib.loads(out.read_text(encoding="utf-8")))
+    # the --model file's comments are kept (tomlkit), the values are the fit's
+    comments = [line for line in DEFAULT.read_text(encoding="utf-8").splitlines() if line.startswith("#")]
+    assert comments and all(line in out.read_text(encoding="utf-8").splitlines() for line in comments)
     assert set(before) == set(after)
     changed = {key for key in before if before[key] != after[key]}
     if name == "pull-viscosity":  # the model's viscosity was 0.3 already: written, unchanged
@@ -370,6 +373,8 @@ def test_fit_writes_a_subject_that_differs_only_in_the_fitted_keys(good_runs, na
         assert changed == EXPECTED_CHANGES[name]
     summary = json.loads(report.read_text(encoding="utf-8"))
     assert set(summary["changed"]) == EXPECTED_CHANGES[name]
+    if name == "drop":
+        assert after["passive.knee.viscosity"] == summary["model_fit"]["parameters"]["viscosity"]["value"]
     assert figure.stat().st_size > 10_000
 
 

@@ -5,6 +5,7 @@ import dataclasses
 import pytest
 
 from fesloop.leg import EffectConfig, dump_subject, load_subject, parse_subject, save_subject
+from fesloop.leg.subject_file import update_subject_text
 import tomllib
 
 
@@ -29,3 +30,21 @@ def test_write_then_read_is_lossless(default_subject, tmp_path):
     path = save_subject(subject, tmp_path / "odd.toml")
     assert load_subject(path) == subject
     assert parse_subject(tomllib.loads(dump_subject(default_subject))) == default_subject
+
+
+def test_updating_a_subject_file_keeps_its_comments_and_layout(default_subject, repo):
+    """What `fit --out` writes: the starting file with only the fitted values changed."""
+    text = (repo / "subjects" / "default.toml").read_text(encoding="utf-8")
+    knee = dataclasses.replace(default_subject.passive.knee, stiffness=(0.07, 2.4, 1.1, -14.5, 0.01, 0.002),
+                               viscosity=0.41)
+    fitted = dataclasses.replace(default_subject, passive=dataclasses.replace(default_subject.passive, knee=knee))
+    updated = update_subject_text(text, fitted)
+    data = tomllib.loads(updated)
+    assert data["passive"]["knee"]["stiffness"] == [0.07, 2.4, 1.1, -14.5, 0.01, 0.002]
+    assert parse_subject(data) == fitted
+    # the comment before the table and the one after the changed value survive; untouched lines are as they were
+    assert "# Steep at extension (c4 = -15: the knee locks near 0) and soft in flexion.\n" in updated
+    assert "viscosity = 0.41 " in updated and "# K, N m s/rad (knee pendulum tests: 0.1-0.6)" in updated
+    changed = [line for line in updated.splitlines() if line not in text.splitlines()]
+    assert [line.split("=")[0].strip() for line in changed] == ["stiffness", "viscosity"]
+    assert "length = 0.430                 # 0.246 H" in updated      # a value's spelling is kept

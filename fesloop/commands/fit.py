@@ -7,7 +7,8 @@
     common: [--model M.toml] [--out M2.toml] [--plot FIG.png] [--json R.json]
 
 Starts from --model (default: the shipped default subject), prints the fitted values with 95 %
-confidence intervals, and with --out writes the subject with only the fitted keys changed.
+confidence intervals, and with --out writes the --model file with only the fitted keys changed
+(its comments and layout kept).
 The CSV columns are in README.md ("Identification") and in each fesloop.analysis.identify module.
 """
 
@@ -16,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import tomllib
 from pathlib import Path
 
 from fesloop.errors import UserError
@@ -90,10 +90,11 @@ def run(args: argparse.Namespace) -> int:
     experiment = {"pull": _pull, "drop": _drop, "isokinetic": _isokinetic}[args.experiment]
     fit, report, lines, plot = experiment(args, subject)
     if args.out:
-        from fesloop.leg.subject_file import dump_subject, parse_subject
+        from fesloop.leg.subject_file import default_subject_path, update_subject_text
 
-        text = dump_subject(fit.subject)
-        parse_subject(tomllib.loads(text), source=f"{args.out} (fitted)")
+        # the --model file with the fitted values in place: its comments and layout are kept
+        model = default_subject_path() if str(args.model) == "default" else Path(args.model)
+        text = update_subject_text(model.read_text(encoding="utf-8-sig"), fit.subject, source=f"{args.out} (fitted)")
         try:
             Path(args.out).write_text(text, encoding="utf-8")
         except OSError as error:
