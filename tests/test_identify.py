@@ -428,21 +428,20 @@ def _bad_cases(subject):
 
 
 @pytest.fixture(scope="module")
-def bad_outcomes(tmp_path_factory, subject):
+def bad_files(tmp_path_factory, subject):
+    """Each bad experiment file and the `fit` arguments for it: {case: (path, arguments, words)}."""
     folder = tmp_path_factory.mktemp("fit_bad")
     cases = _bad_cases(subject)
     assert set(cases) == set(BAD_CASES)
     jobs = {}
-    for name, (columns, arguments, _) in cases.items():
+    for name, (columns, arguments, words) in cases.items():
         path = folder / f"{name}.csv"
         if isinstance(columns, str):
             path.write_text(columns, encoding="utf-8")
         else:
             write_csv(path, **columns)
-        jobs[name] = (path, [arguments[0], path, *arguments[1:], "--out", folder / f"{name}.toml"])
-    with ThreadPoolExecutor(max_workers=2 * (os.cpu_count() or 1)) as pool:
-        futures = {name: pool.submit(run_cli, "fit", *job[1]) for name, job in jobs.items()}
-        return {name: (jobs[name][0], futures[name].result(), cases[name][2]) for name in jobs}
+        jobs[name] = (path, [arguments[0], path, *arguments[1:], "--out", folder / f"{name}.toml"], words)
+    return jobs
 
 
 BAD_CASES = ("pull-missing-torque", "pull-unknown-column", "pull-too-few-rows", "pull-flat-angle", "pull-degrees",
@@ -451,12 +450,17 @@ BAD_CASES = ("pull-missing-torque", "pull-unknown-column", "pull-too-few-rows", 
 
 
 @pytest.mark.parametrize("case", BAD_CASES)
-def test_bad_data_exits_2_with_one_line(bad_outcomes, case):
-    path, result, words = bad_outcomes[case]
-    assert result.returncode == 2, (result.returncode, result.stdout, result.stderr)
-    assert "Traceback" not in result.stderr
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
+def test_bad_data_exits_2_with_one_line(bad_files, capsys, case):
+    """`fesloop fit` in-process (the console script's exit status: test_bad_options_exit_2)."""
+    from fesloop.cli import main
+
+    path, arguments, words = bad_files[case]
+    code = main(["fit", *map(str, arguments)])
+    out, err = capsys.readouterr()
+    assert code == 2, (code, out, err)
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
     assert str(path) in lines[0], lines[0]
     for word in words:
         assert word in lines[0], f"{word!r} not in {lines[0]!r}"

@@ -115,30 +115,51 @@ def test_sigterm_finishes_the_recording_and_prints_the_summary(tmp_path):
     assert 200 < len(ticks) < 1500
 
 
-@pytest.mark.parametrize("text, key", [
-    ("rate_hz = 'fast'", "rate_hz"),
-    ("mode = 'sometimes'", "mode"),
+BAD_CONFIGS = [
+    ("rate_hz = 'fast'", "rate_hz: expected a number in [1, 5000] (Hz), got 'fast'"),
+    ("mode = 'sometimes'", "mode: expected one of 'lockstep', 'realtime', got 'sometimes'"),
     ("duration_s = -1", "duration_s"),
     ("realtime_priority = 100", "realtime_priority"),
-    ("colour = 'blue'", "colour"),
-    ("[plant]\nnoise_deg = -1", "plant.noise_deg"),
-    ("[plant]\nnoise = 1", "plant.noise"),
-    ("[recorder]\nenabled = 'yes'", "recorder.enabled"),
+    ("colour = 'blue'", "colour: expected one of name, rate_hz,"),
+    ("[plant]\nnoise_deg = -1", "plant.noise_deg: expected a number in [0, 20] (deg), got -1"),
+    ("[plant]\nnoise = 1", "plant.noise: expected one of model, max_step_s,"),
+    ("[recorder]\nenabled = 'yes'", "recorder.enabled: expected true or false, got 'yes'"),
     ("[zenoh]\nlisten = 7447", "zenoh.listen"),
+    ("[zenoh]\nconnect = ['7447']", "zenoh.connect[0]: expected a Zenoh endpoint"),
     ("[reference.knee]\ntype = 'zigzag'", "reference.knee.type"),
-    ("[reference.knee]\ntype = 'sine'\nmin_deg = 5\nmax_deg = 40", "frequency_hz"),
-    ("[controller]\ntype = 'no.such.module:Thing'", "no.such.module"),
-])
-def test_bad_config_is_exit_2_naming_the_key(tmp_path, text, key):
+    ("[reference.knee]\ntype = 'sine'\nmin_deg = 5\nmax_deg = 40", "reference.knee.frequency_hz"),
+    ("[controller]\ntype = 'no.such.module:Thing'", "controller.type: expected a module that imports"),
+    ("[controller]\ntype = 'pid'\n[controller.knee]\nkp = -1", "controller.knee.kp: expected a number >= 0"),
+    ("[stimulator]\nwatchdog_ms = 0", "stimulator.watchdog_ms"),
+]
+
+
+@pytest.mark.parametrize("text, key", BAD_CONFIGS)
+def test_bad_config_is_exit_2_naming_the_key(tmp_path, capsys, text, key):
+    """`fesloop run` in-process: one line `<file>: <key>: expected ...`, and nothing started."""
+    from fesloop.cli import main
+
     path = tmp_path / "bad.toml"
-    path.write_text(f'model = "default"\n{text}\n', encoding="utf-8")
+    controller = "" if "[controller]" in text else "[controller]\ntype = 'pid'\n"
+    path.write_text(f'model = "default"\n{text}\n{controller}', encoding="utf-8")
+    code = main(["run", str(path)])
+    out, err = capsys.readouterr()
+    assert code == 2, err
+    assert "Traceback" not in err + out
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and f"{path}: {key}" in lines[0], lines
+    assert not (tmp_path / "recordings").exists()  # nothing started
+
+
+def test_a_bad_config_through_the_console_script_is_exit_2(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text('model = "default"\n[plant]\nnoise = 1\n', encoding="utf-8")
     completed = subprocess.run([sys.executable, "-m", "fesloop.cli", "run", str(path)], capture_output=True,
                                text=True, timeout=120)
     assert completed.returncode == 2, completed.stderr
-    assert "Traceback" not in completed.stderr
-    lines = completed.stderr.strip().splitlines()
-    assert len(lines) == 1 and key in lines[0] and str(path) in lines[0], lines
-    assert not (tmp_path / "recordings").exists()  # nothing started
+    assert completed.stderr.strip() == (f"fesloop run: error: {path}: plant.noise: expected one of model, max_step_s, "
+                                        "initial_hip_deg, initial_knee_deg, noise_deg, quantisation_deg, seed, "
+                                        "stim_timeout_ms, start_timeout_s, got an unknown key (did you mean noise_deg?)")
 
 
 def test_a_node_on_a_taken_port_is_exit_2_naming_the_node_and_the_endpoint(tmp_path):
