@@ -34,8 +34,7 @@ from msgspec import Meta, inspect as mi
 
 from fesloop.errors import UserError
 
-__all__ = ["Table", "number", "integer", "parse", "check_finite", "invalid", "error", "unknown_key", "read_toml",
-           "expected"]
+__all__ = ["Table", "number", "integer", "parse", "check_finite", "invalid", "error", "unknown_key", "read_toml"]
 
 
 class Table(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -118,7 +117,7 @@ def check_finite(data, *, source: str, table: str = "") -> None:
         raise error(source, _join(table, bad[0]), "a finite number", bad[1])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.lru_cache(maxsize=512)    # a plugin's schema read from its signature is a new type each time
 def _info(kind: type):
     return mi.type_info(kind)
 
@@ -141,8 +140,11 @@ def _user_error(text: str, info, data, source: str, table: str) -> UserError:
             return error(source, _join(table, key), _describe(_resolve(info, key, data)))
     if message.startswith(("Expected ", "Invalid ")):
         return error(source, _join(table, path), _describe(_resolve(info, path, data)), _value_at(data, path))
-    key, _, rest = message.partition(": ")        # from `invalid` in a __post_init__
-    return UserError(f"{source}: {_join(table, path + (key,))}: {rest}")
+    key, _, rest = message.partition(": ")
+    if rest.startswith("expected "):               # from `invalid` in a __post_init__
+        return UserError(f"{source}: {_join(table, path + (key,))}: {rest}")
+    # any other ValueError or TypeError of a __post_init__: the table and its message
+    return error(source, _join(table, path) or "(top level)", f"a valid table ({message})", _value_at(data, path))
 
 
 def _split(path: str) -> tuple:
@@ -225,11 +227,6 @@ def _field_names(info, value) -> list[str]:
     bare = _pick(_unwrap(info)[0], value)
     bare = _unwrap(bare)[0]
     return [f.name for f in bare.fields] if isinstance(bare, mi.StructType) else []
-
-
-def expected(kind: type, key: str) -> str:
-    """What `kind`'s field `key` expects, in the words of the messages (for docs and checks)."""
-    return _describe(_resolve(_info(kind), (key,), {}))
 
 
 def _bounds(t) -> str:

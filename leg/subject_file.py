@@ -12,7 +12,10 @@ Layout (all keys required; the paper's symbols in brackets)::
         natural_frequency (rad/s), delay (s), torque_angle = [a0, a1, a2], torque_velocity = [b1, b2]
     [effects.<name>]  parameters of an effect (optional; see fesloop.leg.effects)
 
-Every mistake raises `UserError` naming the file, the key and what was expected.
+Each table is declared once below (`SubjectTable` and its parts, an effect's table from its
+`EffectSpec`) and parsed by `fesloop.schema.parse`: every mistake is one `UserError`,
+``<file>: <table.key>: expected <what>, got <value>``. `update_subject_text` writes a subject
+back into an existing file's text, keeping its comments (what ``fesloop fit --out`` does).
 """
 
 from __future__ import annotations

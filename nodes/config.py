@@ -113,7 +113,7 @@ class SessionTable(Table, frozen=True):
 
     name: str = ""     # default: the file's stem
     rate_hz: number(ge=1, le=5000, unit="Hz") = 100.0
-    mode: Literal["lockstep", "realtime"] = "lockstep"
+    mode: Literal[MODES] = "lockstep"
     duration_s: number(gt=0, le=24 * 3600, unit="s") = 10.0
     model: str = "default"
     namespace: Annotated[str, Meta(pattern=r"^[^*$?#@ /]([^*$?#@ ]*[^*$?#@ /])?$",

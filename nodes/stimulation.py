@@ -90,7 +90,7 @@ class ChannelConfig(Table, frozen=True):
     current_ma: number(gt=0, le=150, unit="mA", doc="fixed amplitude (pulse-width modulation); at most "
                        "max_current_ma") = 60.0
     frequency_hz: number(gt=0, le=100, unit="Hz") = 30.0
-    recruitment: Literal["linear", "sigmoid"] = "linear"
+    recruitment: Literal[RECRUITMENTS] = "linear"
     sigmoid_slope: number(gt=0, le=40, doc="s of the sigmoid recruitment (dimensionless)") = 8.0
     max_pulse_width_us: number(gt=0, le=1000, unit="us") = 500.0
     max_current_ma: number(gt=0, le=150, unit="mA") = 100.0
