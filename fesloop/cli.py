@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "swap": ("swap", "swap the controller of a running session, without a bump"),
     "simulate": ("simulate", "drive a subject model with a trial's inputs, offline"),
     "fit": ("fit", "fit a subject's passive and muscle parameters from pull, drop or isokinetic tests"),
+    "emulate": ("emulate", "emulate a stimulator (RehaStim 2) on a pseudo-terminal, logging its pulse trains"),
     "replay": ("replay", "publish a recorded session back on Zenoh at its recorded timing"),
     "report": ("report", "metrics (JSON) and figures (PNG) of a recorded session or a CSV trial"),
     "animate": ("animate", "a stick-figure animation (GIF/MP4) of a recorded session or a CSV trial"),

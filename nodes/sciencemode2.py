@@ -30,7 +30,7 @@ from enum import IntEnum
 
 __all__ = ["Command", "Packet", "FramingError", "Decoder", "STUFFED", "encode", "crc8",
            "init_ack", "watchdog", "stop_channel_list", "get_stimulation_mode", "init_channel_list",
-           "start_channel_list", "ChannelPulse", "interval_code", "interval_ms", "result_code",
+           "start_channel_list", "ChannelPulse", "next_number", "interval_code", "interval_ms", "result_code",
            "ERROR_TEXT", "MAX_CHANNELS", "MAX_CURRENT_MA", "MIN_PULSE_WIDTH_US", "MAX_PULSE_WIDTH_US",
            "MIN_INTERVAL_MS", "MAX_INTERVAL_MS", "MAX_LOW_FREQUENCY_FACTOR"]
 
@@ -198,6 +198,14 @@ def _parse(frame: bytes) -> Packet:
     except ValueError:
         pass
     return Packet(number, command, bytes(data))
+
+
+def next_number(previous: int) -> int:
+    """The packet number after `previous`, skipping those `encode` refuses (0..255)."""
+    number = (previous + 1) % 256
+    while number in STUFFED:
+        number = (number + 1) % 256
+    return number
 
 
 def interval_code(interval_ms: float) -> int:
