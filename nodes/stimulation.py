@@ -27,7 +27,8 @@ valid activation resumes stimulation, rising from zero at max_rise_per_tick.
 
 Config ([stimulator]; every key optional; declared once by `StimulatorConfig`, `ChannelConfig`)::
 
-    backend = "sim"                      # the only one today
+    backend = "sim"                      # or "rehastim2" (a Hasomed RehaStim 2, nodes/rehastim2_backend.py)
+    port = "emulator"                    # rehastim2: "/dev/ttyUSB0", or "emulator"
     watchdog_ms = 100
     [stimulator.channels.<muscle>]       # one table per muscle, keys and defaults in ChannelConfig
     threshold_pulse_width_us = 100       # level 0+ maps here (motor threshold)
@@ -40,6 +41,7 @@ Config ([stimulator]; every key optional; declared once by `StimulatorConfig`, `
     max_current_ma = 100
     max_level = 1.0
     max_rise_per_tick = 0.1              # level units per delivered output
+    device_channel = 1                   # rehastim2: its output 1..8 (default: hip_flexor 1 ... knee_extensor 4)
 
 Recruitment (the level -> pulse width map is its inverse), with x = (pw - threshold) /
 (saturation - threshold) in [0, 1]:
@@ -68,7 +70,7 @@ from typing import Literal
 import numpy as np
 
 from fesloop.leg.layout import MUSCLES
-from fesloop.schema import Table, invalid, number, parse
+from fesloop.schema import Table, integer, invalid, number, parse
 
 __all__ = ["CHANNELS", "STATES", "RECRUITMENTS", "ZERO", "BLOCKED", "ChannelConfig", "StimulatorConfig",
            "ChannelStimulation", "Stimulation", "StimulatorStatus", "StimulatorCore", "parse_stimulator_config"]
@@ -96,6 +98,8 @@ class ChannelConfig(Table, frozen=True):
     max_current_ma: number(gt=0, le=150, unit="mA") = 100.0
     max_level: number(gt=0, le=1) = 1.0
     max_rise_per_tick: number(gt=0, le=1, unit="level per tick") = 0.1
+    device_channel: integer(ge=1, le=8, doc="the stimulator's output (rehastim2; default: the muscle's "
+                            "place in MUSCLES, 1..4)") | None = None
 
     def __post_init__(self):
         high = self.max_pulse_width_us
@@ -162,7 +166,13 @@ class StimulatorConfig(Table, frozen=True):
 
     watchdog_ms: number(gt=0, le=10_000, unit="ms") = 100.0
     channels: Channels = Channels()
-    backend: Literal["sim"] = "sim"
+    backend: Literal["sim", "rehastim2"] = "sim"
+    port: str = "emulator"  # rehastim2: the serial device (/dev/ttyUSB0), or "emulator": one started with the node
+
+    def __post_init__(self):
+        if self.backend == "rehastim2":   # the device's ranges, before anything opens its port
+            from fesloop.nodes.rehastim2_backend import check_device_ranges
+            check_device_ranges(self)
 
 
 @dataclass(frozen=True, slots=True)
@@ -268,6 +278,13 @@ class StimulatorCore:
         text = f"estop: {reason}" if str(reason) else "estop"
         if text not in self._faults:
             self._faults.append(text)
+        return ZERO
+
+    def fault(self, reason: str) -> Stimulation:
+        """Latch zero output (state "fault") with `reason` until `reset`: the device failed."""
+        self._output = ZERO
+        self._state = "fault"
+        self._set_fault(reason)
         return ZERO
 
     def reset(self) -> None:

@@ -36,6 +36,7 @@ from fesloop.msgs.codec import DecodeError, decode
 from fesloop.msgs.types import Activation, Diagnostics, EStop, JointState
 from fesloop.nodes.config import SessionConfig
 from fesloop.nodes.node import LoopNode, run_node
+from fesloop.nodes.rehastim2_backend import DeviceError, make_backend
 from fesloop.nodes.stats import period_stats
 from fesloop.nodes.steps import MALFORMED, StimulatorStep
 
@@ -64,10 +65,12 @@ class StimulatorNode(LoopNode):
         self.clock_in_doubt = False
         self.step = StimulatorStep(config)
         self.step.activate()
+        self.backend = make_backend(config.stimulator_config, emulator_log=_emulator_log(config))
         self.rejected = 0
         self.periods: list[int] = []
         self._last_activation_ns = None
         self._last_status_s = 0.0
+        self.device_fault = ""
 
     # --- the watchdog's clock ---------------------------------------------------------------
     def now(self) -> float:
@@ -128,14 +131,50 @@ class StimulatorNode(LoopNode):
 
     def send(self, stimulation, status=None) -> None:
         if stimulation is not None:
+            stimulation, status = self._deliver(stimulation, status)
             self.publish(stimulation)
         if status is not None:
             self.publish(status)
             self._last_status_s = time.monotonic()
 
+    # --- the device -------------------------------------------------------------------------
+    def _deliver(self, stimulation, status):
+        """What the backend told the device (after its quantisation). Our watchdog, an e-stop
+        and a device failure stop the device for good (no resume without a new session): the
+        core latches "stopped" or "fault" with the reason and zero goes out."""
+        if self.backend.name == "sim":
+            return stimulation, status
+        core = self.step.core
+        if core.state == "armed" and "watchdog" in core.status().faults:
+            self._device_failed("watchdog: no valid activation within "
+                                f"{core.config.watchdog_ms:g} ms (the controller is lost)")
+        elif core.state not in ("stopped", "fault"):
+            try:
+                return self.backend.deliver(stimulation), status
+            except DeviceError as error:
+                self._device_failed(error)
+        else:
+            self._stop_device()
+        return self.step._stimulation(core.output), self.step.status(force=True)
+
+    def _device_failed(self, error) -> None:
+        self.step.core.fault(f"rehastim2: {error}")
+        self.device_fault = str(error)
+        self._stop_device()
+
+    def _stop_device(self) -> None:
+        why = self.backend.stop()
+        if why:
+            self.step.core.fault(f"rehastim2 stop: {why}")
+
     # --- lifecycle --------------------------------------------------------------------------
     def activate(self, bus) -> None:
         super().activate(bus)
+        try:
+            self.backend.open()
+            self.backend.configure()
+        except DeviceError as error:
+            self._device_failed(error)
         self.send(None, self.step.status(force=True))
 
     def update(self) -> bool:
@@ -157,17 +196,43 @@ class StimulatorNode(LoopNode):
         elif inbound is not None and inbound.topic == "estop":
             self.on_estop(inbound.payload, now_s)
         self.on_timer(now_s)
+        if self.step.core.state != "fault":   # the device's watchdog is fed here only: by a loop that runs
+            try:
+                self.backend.keep_alive()
+            except DeviceError as error:
+                self._device_failed(error)
+                self.send(self.step._stimulation(self.step.core.output), self.step.status(force=True))
         return True
 
     def deactivate(self) -> None:
-        self.send(self.step.deactivate(), self.step.status(force=True))
+        core = self.step.core
+        if self.backend.name != "sim" and core.state not in ("stopped", "fault"):
+            core.estop("the stimulator node stopped (the device is stopped)")
+        self._stop_device()            # before the zero goes out, whatever ended the loop
+        self.backend.close()
+        self.publish(self.step.deactivate())
+        self.publish(self.step.status(force=True))
+
+    def summary(self) -> str | None:
+        if self.device_fault:
+            return f"stimulator: fault: rehastim2: {self.device_fault}"
+        return None
 
     def diagnostics(self, final: bool = False) -> Diagnostics:
         periods, self.periods = self.periods, []
         counters = {k: int(v) for k, v in self.step.core.status().counters.items()}
         counters["realtime_priority"] = self.realtime_priority
+        counters.update(self.backend.health())
         return Diagnostics(seq=0, stamp_ns=0, node="stimulator", period=period_stats(periods), late=0, missed=0,
                            rejected=self.rejected, counters=counters)
+
+
+def _emulator_log(config: SessionConfig) -> str | None:
+    """Where an emulator started for the session logs its pulse trains: beside the recording."""
+    if config.stimulator_config.backend != "rehastim2" or config.stimulator_config.port != "emulator":
+        return None
+    config.recorder.directory.mkdir(parents=True, exist_ok=True)
+    return str(config.recorder.directory / f"{config.name}.rehastim2.csv")
 
 
 def run_stimulator(config: SessionConfig) -> int:

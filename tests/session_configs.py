@@ -10,7 +10,7 @@ SUBJECT = REPO / "subjects" / "default.toml"
 
 def write_config(directory: Path, name: str = "session", *, mode: str = "lockstep", rate_hz: float = 100,
                  duration_s: float = 5.0, extra: str = "", stimulator: str = "", plant: str = "",
-                 recorder: bool = True, top: str = "") -> Path:
+                 recorder: bool = True, top: str = "", backend: str = "sim") -> Path:
     """A knee-sine PID session on the default subject; `top` goes in among the top-level keys,
     `extra` is appended verbatim."""
     text = f'''
@@ -35,7 +35,7 @@ max_deg = 40.0
 frequency_hz = 0.25
 
 [stimulator]
-backend = "sim"
+backend = "{backend}"
 {stimulator}
 
 [recorder]

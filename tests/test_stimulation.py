@@ -347,8 +347,8 @@ C = r"^<config>: stimulator\.channels\."
     ({"channels": {"knee_flexor": 3}}, C + r"knee_flexor: expected a table, got 3$"),
     ({"watchdog_ms": 0}, r"^<config>: stimulator\.watchdog_ms: expected a number in \(0, 10000\] \(ms\), got 0$"),
     ({"watchdog_ms": True}, r"^<config>: stimulator\.watchdog_ms: expected"),
-    ({"rate": 100}, r"^<config>: stimulator\.rate: expected one of watchdog_ms, channels, backend, got an unknown key$"),
-    ({"backend": "hardware"}, r"^<config>: stimulator\.backend: expected one of 'sim', got 'hardware'$"),
+    ({"rate": 100}, r"^<config>: stimulator\.rate: expected one of watchdog_ms, channels, backend, port, got an unknown key$"),
+    ({"backend": "hardware"}, r"^<config>: stimulator\.backend: expected one of 'rehastim2', 'sim', got 'hardware'$"),
 ])
 def test_bad_stimulator_config_names_the_key(table, message):
     with pytest.raises(UserError, match=message) as error:
