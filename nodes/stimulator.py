@@ -9,6 +9,13 @@ which answers with zero output on every channel. The node arms the core when it 
 ``estop`` with reset = true clears the latch and re-arms (the operator who resets means to go
 on). On the way out (SIGTERM, SIGINT, or any error) it publishes zero.
 
+The backend (`fesloop.nodes.rehastim2_backend`, ``[stimulator] backend``) gets the core's
+output: ``sim`` passes it on; ``rehastim2`` tells a RehaStim 2 and what goes out on ``stim`` is
+what the device was told (its quantisation). With a device, our watchdog, an e-stop, the node
+stopping and every device failure (`DeviceError`: an error answer, no answer, the port gone)
+send the device Stop and latch the core in "stopped" or "fault" with the reason; the device's
+watchdog is fed from `update`, by the loop itself.
+
 The watchdog's clock: in ``realtime`` the wall clock (monotonic), as on a person. In
 ``lockstep`` the session's own time, tick / rate_hz of the newest joint state: a lockstep
 session runs as fast as the bus allows and may stall for longer than watchdog_ms on a busy

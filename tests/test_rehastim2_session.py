@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -68,7 +69,7 @@ def test_logged_pulse_trains_are_the_limited_levels_through_the_calibration(tmp_
     assert done.returncode == 0, done.stderr
     assert summary["complete"] and summary["ticks"] > 150
     session = read_session(summary["recording"])
-    table = {"backend": "rehastim2", **__import__("tomllib").loads(config.read_text())["stimulator"]}
+    table = tomllib.loads(config.read_text())["stimulator"]
     core = StimulatorCore(parse_stimulator_config(table))
     core.arm()
     expected = {}   # tick -> what the core limits its recorded activation to, through the device's quantisation
@@ -138,10 +139,15 @@ def _stimulating(peer, rows_path, timeout_s=30.0):
     pytest.fail("the loop never stimulated through the device")
 
 
-def test_killed_controller_stops_the_device_within_watchdog_tick_and_answer(tmp_path):
+def realtime_hil(tmp_path, stimulator: str = "") -> tuple[Path, Path]:
+    """A realtime session config on an emulator the stimulator node starts, and its pulse log."""
     config = write_config(tmp_path, "hil", backend="rehastim2", mode="realtime", recorder=False,
-                          stimulator='port = "emulator"\nwatchdog_ms = 100\n' + CHANNELS)
-    rows_path = tmp_path / "recordings" / "hil.rehastim2.csv"
+                          stimulator='port = "emulator"\n' + stimulator + CHANNELS)
+    return config, tmp_path / "recordings" / "hil.rehastim2.csv"
+
+
+def test_killed_controller_stops_the_device_within_watchdog_tick_and_answer(tmp_path):
+    config, rows_path = realtime_hil(tmp_path, "watchdog_ms = 100\n")
     with open_peer() as peer, stimulator_and_controller(config, peer) as (stimulator, controller):
         _stimulating(peer, rows_path)
         stop_node(controller, signal.SIGKILL)
@@ -155,9 +161,7 @@ def test_killed_controller_stops_the_device_within_watchdog_tick_and_answer(tmp_
 
 
 def test_frozen_stimulator_node_lets_the_device_watchdog_stop_stimulation(tmp_path):
-    config = write_config(tmp_path, "hil", backend="rehastim2", mode="realtime", recorder=False,
-                          stimulator='port = "emulator"\n' + CHANNELS)
-    rows_path = tmp_path / "recordings" / "hil.rehastim2.csv"
+    config, rows_path = realtime_hil(tmp_path)
     with open_peer() as peer, stimulator_and_controller(config, peer) as (stimulator, controller):
         _stimulating(peer, rows_path)
         stimulator.send_signal(signal.SIGSTOP)
