@@ -154,7 +154,7 @@ class StimulatorNode(LoopNode):
         core = self.step.core
         if core.state == "armed" and "watchdog" in core.status().faults:
             self._device_failed("watchdog: no valid activation within "
-                                f"{core.config.watchdog_ms:g} ms (the controller is lost)")
+                                f"{core.config.watchdog_ms:g} ms (the controller lost, or the session over)")
         elif core.state not in ("stopped", "fault"):
             try:
                 return self.backend.deliver(stimulation), status

@@ -97,8 +97,8 @@ def test_logged_pulse_trains_are_the_limited_levels_through_the_calibration(tmp_
     assert pulse_trains(config.parent / "recordings" / "hil.rehastim2.csv")[-1]["event"] == "stop"
 
 
-@pytest.mark.parametrize("fault, reason", [("error@60", "rehastim2: stimulator error: electrode error"),
-                                           ("close@60", "rehastim2: the port /dev/pts/")])
+@pytest.mark.parametrize("fault, reason", [("error@10", "rehastim2: stimulator error: electrode error"),
+                                           ("close@10", "rehastim2: the port /dev/pts/")])
 def test_error_answer_and_port_closing_end_in_fault_with_zero_out(tmp_path, fault, reason):
     log = tmp_path / "device.csv"
     emulator = subprocess.Popen([sys.executable, "-m", "fesloop.cli", "emulate", "rehastim2", "--log", str(log),
