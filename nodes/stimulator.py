@@ -43,6 +43,7 @@ from fesloop.msgs.codec import DecodeError, decode
 from fesloop.msgs.types import Activation, Diagnostics, EStop, JointState
 from fesloop.nodes.config import SessionConfig
 from fesloop.nodes.node import LoopNode, run_node
+from fesloop.nodes.recording import recording_path
 from fesloop.nodes.rehastim2_backend import DeviceError, make_backend
 from fesloop.nodes.stats import period_stats
 from fesloop.nodes.steps import MALFORMED, StimulatorStep
@@ -235,11 +236,12 @@ class StimulatorNode(LoopNode):
 
 
 def _emulator_log(config: SessionConfig) -> str | None:
-    """Where an emulator started for the session logs its pulse trains: beside the recording."""
+    """Where an emulator started for the session logs its pulse trains: beside the recording,
+    named as it is (``YYYYmmdd-HHMMSS-<name>.rehastim2.csv``, this node's start time)."""
     if config.stimulator_config.backend != "rehastim2" or config.stimulator_config.port != "emulator":
         return None
     config.recorder.directory.mkdir(parents=True, exist_ok=True)
-    return str(config.recorder.directory / f"{config.name}.rehastim2.csv")
+    return str(recording_path(config.recorder.directory, config.name, time.time_ns()).with_suffix(".rehastim2.csv"))
 
 
 def run_stimulator(config: SessionConfig) -> int:

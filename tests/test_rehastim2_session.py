@@ -42,6 +42,12 @@ def pulse_trains(path: Path) -> list[dict]:
         return list(csv.DictReader(handle))
 
 
+def session_log(directory: Path) -> Path:
+    """The pulse log of the emulator the session's stimulator node started."""
+    (path,) = directory.glob("*-hil.rehastim2.csv")
+    return path
+
+
 def updates(rows) -> list[dict[int, tuple[int, int]]]:
     """The logged updates, each {device channel: (current mA, pulse width us)}."""
     out, current = [], None
@@ -85,7 +91,7 @@ def test_logged_pulse_trains_are_the_limited_levels_through_the_calibration(tmp_
         assert all(float(v).is_integer() for channel in trains.values() for v in channel)   # whole mA, whole us
         told.setdefault(s["tick"], trains)   # the answer to that tick's activation comes first
     assert len(expected) > 150 and all(told[tick] == trains for tick, trains in expected.items())
-    logged = updates(pulse_trains(config.parent / "recordings" / "hil.rehastim2.csv"))
+    logged = updates(pulse_trains(session_log(config.parent / "recordings")))
     assert len(logged) > 20
     # the device got the newest of them at each answer: the logged trains are a subsequence of what was told
     remaining = iter(expected.values())
@@ -94,7 +100,7 @@ def test_logged_pulse_trains_are_the_limited_levels_through_the_calibration(tmp_
     assert any(c.get("ack_latency_p99_us", 0) > 0 for c in diagnostics)
     status = [e.data for e in session.topic("stimulator/status")][-1]
     assert status["state"] == "stopped" and "the device is stopped" in status["faults"][0]
-    assert pulse_trains(config.parent / "recordings" / "hil.rehastim2.csv")[-1]["event"] == "stop"
+    assert pulse_trains(session_log(config.parent / "recordings"))[-1]["event"] == "stop"
 
 
 @pytest.mark.parametrize("fault, reason", [("error@10", "rehastim2: stimulator error: electrode error"),
@@ -124,7 +130,7 @@ def test_error_answer_and_port_closing_end_in_fault_with_zero_out(tmp_path, faul
     assert rows[-1]["event"] == ("error" if fault.startswith("error") else "closed")
 
 
-def _stimulating(peer, rows_path, timeout_s=30.0):
+def _stimulating(peer, directory, timeout_s=30.0):
     deadline = time.monotonic() + timeout_s
     tick = 0
     while time.monotonic() < deadline:
@@ -133,27 +139,27 @@ def _stimulating(peer, rows_path, timeout_s=30.0):
                                             "knee": {"angle": 1.2, "velocity": 0.0}}).encode())
         tick += 1
         peer.collect("stim", 0.01)
-        if rows_path.exists() and any(r["event"] == "update" and int(r["pulse_width_us"]) > 0
-                                      for r in pulse_trains(rows_path)):
+        logs = list(directory.glob("*.rehastim2.csv"))
+        if logs and any(r["event"] == "update" and int(r["pulse_width_us"]) > 0 for r in pulse_trains(logs[0])):
             return tick
     pytest.fail("the loop never stimulated through the device")
 
 
 def realtime_hil(tmp_path, stimulator: str = "") -> tuple[Path, Path]:
-    """A realtime session config on an emulator the stimulator node starts, and its pulse log."""
+    """A realtime session config on an emulator the stimulator node starts, and where it logs."""
     config = write_config(tmp_path, "hil", backend="rehastim2", mode="realtime", recorder=False,
                           stimulator='port = "emulator"\n' + stimulator + CHANNELS)
-    return config, tmp_path / "recordings" / "hil.rehastim2.csv"
+    return config, tmp_path / "recordings"
 
 
 def test_killed_controller_stops_the_device_within_watchdog_tick_and_answer(tmp_path):
-    config, rows_path = realtime_hil(tmp_path, "watchdog_ms = 100\n")
+    config, directory = realtime_hil(tmp_path, "watchdog_ms = 100\n")
     with open_peer() as peer, stimulator_and_controller(config, peer) as (stimulator, controller):
-        _stimulating(peer, rows_path)
+        _stimulating(peer, directory)
         stop_node(controller, signal.SIGKILL)
         killed = time.time()
         time.sleep(0.6)
-        rows = pulse_trains(rows_path)
+        rows = pulse_trains(session_log(directory))
     stops = [r for r in rows if r["event"] == "stop"]
     assert stops, rows[-5:]
     # watchdog 100 ms + one 10 ms tick + one device answer (the emulator's, well under 30 ms)
@@ -161,14 +167,14 @@ def test_killed_controller_stops_the_device_within_watchdog_tick_and_answer(tmp_
 
 
 def test_frozen_stimulator_node_lets_the_device_watchdog_stop_stimulation(tmp_path):
-    config, rows_path = realtime_hil(tmp_path)
+    config, directory = realtime_hil(tmp_path)
     with open_peer() as peer, stimulator_and_controller(config, peer) as (stimulator, controller):
-        _stimulating(peer, rows_path)
+        _stimulating(peer, directory)
         stimulator.send_signal(signal.SIGSTOP)
         frozen = time.time()
         try:
             time.sleep(2.0)
-            rows = pulse_trains(rows_path)
+            rows = pulse_trains(session_log(directory))
         finally:
             stimulator.send_signal(signal.SIGCONT)
     events = [r for r in rows if r["event"] != "update"]
