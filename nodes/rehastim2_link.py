@@ -48,6 +48,7 @@ class Rehastim2Link:
         self._number = 0
         self._in_flight: tuple[int, float] | None = None   # (command, sent at, monotonic s)
         self._waiting: list[ChannelPulse] | None = None   # the newest update not yet sent
+        self._stale: list[int] = []   # answers to commands given up on (by stop)
         self._last_sent_s = 0.0
         self.updates_replaced = 0
 
@@ -104,7 +105,8 @@ class Rehastim2Link:
     def stop(self, timeout_s: float = 0.2) -> None:
         """StopChannelListMode, waiting at most timeout_s for its answer (DeviceError if none)."""
         self._waiting = None
-        self._in_flight = None
+        if self._in_flight is not None:   # its answer may still come: not an error, not Stop's answer
+            self._stale.append(ACK_OF[self._in_flight[0]])
         self._send(Command.StopChannelListMode, sm2.stop_channel_list(self._next_number()))
         self._settle(timeout_s)
 
@@ -147,6 +149,9 @@ class Rehastim2Link:
             return   # a repeated Init after our InitAck crossed it
         if packet.command == Command.UnknownCommand:
             raise DeviceError("the stimulator did not know a command we sent")
+        if packet.command in self._stale:
+            self._stale.remove(packet.command)
+            return
         if self._in_flight is None or packet.command != ACK_OF.get(self._in_flight[0]):
             raise DeviceError(f"unexpected answer {packet.command!r} from the stimulator")
         command, sent_s = self._in_flight

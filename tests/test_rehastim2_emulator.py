@@ -100,6 +100,18 @@ def test_pysciencemode_drives_the_emulator(emulator):
                     ("stop", "2", "0", "0", "33"), ("stop", "5", "0", "0", "33")]
 
 
+def test_stop_while_an_update_is_unanswered(emulator):
+    device = emulator("--fault", "late@50")
+    link = Rehastim2Link(device.path)
+    link.open()
+    link.init_channels([4], 40.0)
+    link.send_update([ChannelPulse(200, 30)])
+    link.stop()          # the update's answer comes first, then Stop's
+    link.close()
+    device.close()
+    assert [r["event"] for r in device.rows()] == ["update", "stop"]
+
+
 def test_the_device_watchdog_stops_stimulation_without_updates(emulator):
     device = emulator("--watchdog-ms", "200")
     link = Rehastim2Link(device.path)
