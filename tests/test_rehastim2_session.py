@@ -19,6 +19,8 @@ from conftest import run_cli
 from session_configs import write_config
 
 from fesloop.analysis.recording import read_session
+from fesloop.msgs.codec import decode
+from fesloop.msgs.types import StimulatorStatus
 from fesloop.leg.layout import MUSCLES
 from fesloop.nodes.stimulation import StimulatorCore, parse_stimulator_config
 
@@ -180,3 +182,18 @@ def test_frozen_stimulator_node_lets_the_device_watchdog_stop_stimulation(tmp_pa
     events = [r for r in rows if r["event"] != "update"]
     assert events and events[0]["event"] == "watchdog", rows[-5:]
     assert 1.2 - 0.05 <= float(events[0]["time_s"]) - frozen <= 1.2 + 0.3
+
+
+def test_estop_stops_the_device_and_latches_stopped(tmp_path):
+    config, directory = realtime_hil(tmp_path)
+    with open_peer() as peer, stimulator_and_controller(config, peer) as (stimulator, controller):
+        _stimulating(peer, directory)
+        peer.drain()
+        peer.put("estop", json.dumps({"seq": 0, "stamp_ns": time.time_ns(), "reason": "operator",
+                                      "source": "pytest", "reset": False}).encode())
+        sent = time.time()
+        statuses = [decode(StimulatorStatus, p) for p, _ in peer.collect("stimulator/status", 0.5)]
+        rows = pulse_trains(session_log(directory))
+    assert any(s.state == "stopped" and "estop: pytest: operator" in s.faults for s in statuses)
+    stops = [r for r in rows if r["event"] != "update"]
+    assert stops and stops[0]["event"] == "stop" and float(stops[0]["time_s"]) - sent < 0.1
