@@ -47,6 +47,14 @@ def emulator(tmp_path, request):
             process.close()
 
 
+def initialised(device: EmulatorProcess, channels: list[int], interval_ms: float = 40.0) -> Rehastim2Link:
+    """Our link to the emulator, past the handshake and InitChannelListMode."""
+    link = Rehastim2Link(device.path)
+    link.open()
+    link.init_channels(channels, interval_ms)
+    return link
+
+
 def settle(link: Rehastim2Link, timeout_s: float = 1.0) -> None:
     deadline = time.monotonic() + timeout_s
     while link.busy:
@@ -102,9 +110,7 @@ def test_pysciencemode_drives_the_emulator(emulator):
 
 def test_stop_while_an_update_is_unanswered(emulator):
     device = emulator("--fault", "late@50")
-    link = Rehastim2Link(device.path)
-    link.open()
-    link.init_channels([4], 40.0)
+    link = initialised(device, [4])
     link.send_update([ChannelPulse(200, 30)])
     link.stop()          # the update's answer comes first, then Stop's
     link.close()
@@ -114,9 +120,7 @@ def test_stop_while_an_update_is_unanswered(emulator):
 
 def test_the_device_watchdog_stops_stimulation_without_updates(emulator):
     device = emulator("--watchdog-ms", "200")
-    link = Rehastim2Link(device.path)
-    link.open()
-    link.init_channels([1], 40.0)
+    link = initialised(device, [1])
     link.send_update([ChannelPulse(200, 30)])
     settle(link)
     fed_until = time.time()
