@@ -31,7 +31,7 @@ from enum import IntEnum
 __all__ = ["Command", "Packet", "FramingError", "Decoder", "STUFFED", "encode", "crc8",
            "init_ack", "watchdog", "stop_channel_list", "get_stimulation_mode", "init_channel_list",
            "start_channel_list", "ChannelPulse", "next_number", "interval_code", "interval_ms", "result_code",
-           "ERROR_TEXT", "MAX_CHANNELS", "MAX_CURRENT_MA", "MIN_PULSE_WIDTH_US", "MAX_PULSE_WIDTH_US",
+           "ERROR_TEXT", "STIMULATION_ERROR_TEXT", "MAX_CHANNELS", "MAX_CURRENT_MA", "MIN_PULSE_WIDTH_US", "MAX_PULSE_WIDTH_US",
            "MIN_INTERVAL_MS", "MAX_INTERVAL_MS", "MAX_LOW_FREQUENCY_FACTOR"]
 
 START, STOP, STUFFING, STUFF_KEY = 0xF0, 0x0F, 0x81, 0x55
