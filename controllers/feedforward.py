@@ -95,10 +95,8 @@ import numpy as np
 
 from fesloop.controllers import _config as check
 from fesloop.controllers.base import JointSample, ReferenceSample, is_valid_period
-from fesloop.leg.equations import joint_torques, passive_torque, torque_angle, torque_velocity
-from fesloop.leg.layout import (MUS_A0, MUS_A1, MUS_A2, MUS_B1, MUS_B2, MUS_COUNT,
-                                MUS_NATURAL_FREQUENCY, N_MUSCLES, P_MUSCLES, P_PASSIVE_HIP, P_PASSIVE_KNEE,
-                                PAS_VISCOSITY)
+from fesloop.leg.equations import joint_passive_torque, joint_torques, muscle_natural_frequency, muscle_torque_of
+from fesloop.leg.layout import N_MUSCLES
 from fesloop.leg.parameters import Subject, parameter_vector
 
 __all__ = ["FeedforwardController", "needed_activation", "inverse_levels", "finite_inputs", "prefilter_advance",
@@ -114,15 +112,7 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 @_jit
 def _factor(p, muscle: int, angle: float, velocity: float) -> float:
     """f(theta) g(omega) of one muscle (Eq. 3, 4): N m per unit activation."""
-    b = P_MUSCLES + muscle * MUS_COUNT
-    return (torque_angle(p[b + MUS_A0], p[b + MUS_A1], p[b + MUS_A2], angle)
-            * torque_velocity(p[b + MUS_B1], p[b + MUS_B2], velocity))
-
-
-@_jit
-def _passive(p, base: int, angle: float, velocity: float) -> float:
-    return passive_torque(p[base], p[base + 1], p[base + 2], p[base + 3], p[base + 4], p[base + 5],
-                          p[base + PAS_VISCOSITY], angle, velocity)
+    return muscle_torque_of(p, muscle, 1.0, angle, velocity)
 
 
 @_jit
@@ -147,8 +137,8 @@ def needed_activation(p, point, floor: float, limit: float, out) -> None:
     """
     hip, knee, hip_v, knee_v = point[0], point[1], point[2], point[3]
     m_t, m_s = joint_torques(p, hip, knee, hip_v, knee_v, point[4], point[5])
-    t_h = m_t + _passive(p, P_PASSIVE_HIP, hip, hip_v)
-    t_k = -m_s + _passive(p, P_PASSIVE_KNEE, knee, knee_v)
+    t_h = m_t + joint_passive_torque(p, 0, hip, hip_v)
+    t_k = -m_s + joint_passive_torque(p, 1, knee, knee_v)
     out[0], out[1] = _split(t_h, _factor(p, 0, hip, hip_v), _factor(p, 1, hip, hip_v), floor, limit)
     out[2], out[3] = _split(t_k, _factor(p, 2, knee, knee_v), _factor(p, 3, knee, knee_v), floor, limit)
     out[4], out[5] = t_h, t_k
@@ -168,7 +158,7 @@ def inverse_levels(p, points, group, floor: float, limit: float, step: float, in
         row = 3 * group[i]
         a = work[row + 1, i]
         if invert:
-            w = p[P_MUSCLES + i * MUS_COUNT + MUS_NATURAL_FREQUENCY]
+            w = muscle_natural_frequency(p, i)
             rate = (work[row + 2, i] - work[row, i]) / (2.0 * step)
             curvature = (work[row + 2, i] - 2.0 * a + work[row, i]) / (step * step)
             a = a + 2.0 * rate / w + curvature / (w * w)

@@ -12,14 +12,18 @@ import math
 
 import numba
 
-from fesloop.leg.layout import (P_GRAVITY, P_SHANK, P_THIGH, SEG_COM, SEG_INERTIA, SEG_LENGTH,
-                               SEG_MASS)
+from fesloop.leg.layout import (MUS_A0, MUS_A1, MUS_A2, MUS_B1, MUS_B2, MUS_COUNT, MUS_NATURAL_FREQUENCY,
+                                P_GRAVITY, P_MUSCLES, P_PASSIVE_HIP, P_PASSIVE_KNEE, P_SHANK, P_THIGH,
+                                PAS_VISCOSITY, SEG_COM, SEG_INERTIA, SEG_LENGTH, SEG_MASS)
 
 __all__ = [
     "torque_angle",
     "torque_velocity",
     "muscle_torque",
     "passive_torque",
+    "joint_passive_torque",
+    "muscle_torque_of",
+    "muscle_natural_frequency",
     "mass_matrix",
     "bias_terms",
     "accelerations",
@@ -66,6 +70,30 @@ def passive_torque(c1: float, c2: float, c3: float, c4: float, c5: float, c6: fl
     """
     return (c1 * math.exp(c2 * angle) - c3 * math.exp(c4 * angle) + c5 + c6 * angle
             + viscosity * velocity)
+
+
+@_jit
+def joint_passive_torque(p, joint: int, angle: float, velocity: float) -> float:
+    """Eq. 7 of joint 0 (hip) or 1 (knee) with the parameter vector p's coefficients, N m."""
+    base = P_PASSIVE_HIP if joint == 0 else P_PASSIVE_KNEE
+    return passive_torque(p[base], p[base + 1], p[base + 2], p[base + 3], p[base + 4], p[base + 5],
+                          p[base + PAS_VISCOSITY], angle, velocity)
+
+
+@_jit
+def muscle_torque_of(p, muscle: int, activation: float, angle: float, velocity: float) -> float:
+    """Eq. 1 for muscle `muscle` (MUSCLES order) with the parameter vector p's Eq. 3, 4
+    coefficients, N m, at the flexion angle (rad) and velocity (rad/s) of the joint it crosses;
+    activation 1 gives f(theta) g(omega), the torque per unit activation."""
+    base = P_MUSCLES + muscle * MUS_COUNT
+    return muscle_torque(activation, p[base + MUS_A0], p[base + MUS_A1], p[base + MUS_A2], p[base + MUS_B1],
+                         p[base + MUS_B2], angle, velocity)
+
+
+@_jit
+def muscle_natural_frequency(p, muscle: int) -> float:
+    """omega_p of muscle `muscle` (MUSCLES order; Eq. 2) in the parameter vector p, rad/s."""
+    return p[P_MUSCLES + muscle * MUS_COUNT + MUS_NATURAL_FREQUENCY]
 
 
 @_jit

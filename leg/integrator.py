@@ -30,11 +30,9 @@ import numpy as np
 
 from fesloop.leg import equations as eq
 from fesloop.leg.effects import hooks
-from fesloop.leg.layout import (MUS_A0, MUS_A1, MUS_A2, MUS_B1, MUS_B2, MUS_COUNT, MUS_DELAY,
-                                MUS_NATURAL_FREQUENCY, N_MUSCLES, P_MUSCLES, P_PASSIVE_HIP,
-                                P_PASSIVE_KNEE, PAS_VISCOSITY, STATE_BASE, X_ACTIVATION,
-                                X_ACTIVATION_RATE, X_HIP_ANGLE, X_HIP_VELOCITY, X_KNEE_ANGLE,
-                                X_KNEE_VELOCITY)
+from fesloop.leg.layout import (MUS_COUNT, MUS_DELAY, MUS_NATURAL_FREQUENCY, N_MUSCLES, P_MUSCLES,
+                                STATE_BASE, X_ACTIVATION, X_ACTIVATION_RATE, X_HIP_ANGLE, X_HIP_VELOCITY,
+                                X_KNEE_ANGLE, X_KNEE_VELOCITY)
 
 __all__ = ["integrate", "integrate_batch", "derivative", "net_torques"]
 
@@ -63,12 +61,6 @@ _WORK_ROWS = 6
 
 
 @_inline
-def _passive(p, base, angle, velocity):
-    return eq.passive_torque(p[base], p[base + 1], p[base + 2], p[base + 3], p[base + 4], p[base + 5],
-                             p[base + PAS_VISCOSITY], angle, velocity)
-
-
-@_inline
 def net_torques(p, codes, par_offsets, state_offsets, epar, x, activation, hip_torque_ext,
                 knee_torque_ext):
     """Eq. 6: the net joint torques (M_T flexion, M_S extension), N m.
@@ -83,13 +75,11 @@ def net_torques(p, codes, par_offsets, state_offsets, epar, x, activation, hip_t
     hip_flexion = 0.0
     knee_flexion = 0.0
     for m in range(N_MUSCLES):
-        base = P_MUSCLES + m * MUS_COUNT
         on_hip = m < 2  # MUSCLE_JOINT: hip_flexor, hip_extensor, then the knee's
         angle = hip_angle if on_hip else knee_angle
         velocity = hip_velocity if on_hip else knee_velocity
         a = activation[m] if activation[m] > 0.0 else 0.0
-        tau = eq.muscle_torque(a, p[base + MUS_A0], p[base + MUS_A1], p[base + MUS_A2],
-                               p[base + MUS_B1], p[base + MUS_B2], angle, velocity)
+        tau = eq.muscle_torque_of(p, m, a, angle, velocity)
         if codes.size:
             tau *= hooks.gain(codes, par_offsets, state_offsets, epar, x, m, a)
         if m % 2 == 1:  # MUSCLE_FLEXION_SIGN: flexors at even indices, extensors at odd
@@ -102,8 +92,8 @@ def net_torques(p, codes, par_offsets, state_offsets, epar, x, activation, hip_t
         hip_effect, knee_effect = hooks.torque(codes, par_offsets, state_offsets, epar, x, p)
         hip_flexion += hip_effect
         knee_flexion += knee_effect
-    hip_passive = _passive(p, P_PASSIVE_HIP, hip_angle, hip_velocity)
-    knee_passive = _passive(p, P_PASSIVE_KNEE, knee_angle, knee_velocity)
+    hip_passive = eq.joint_passive_torque(p, 0, hip_angle, hip_velocity)
+    knee_passive = eq.joint_passive_torque(p, 1, knee_angle, knee_velocity)
     m_t = hip_flexion - hip_passive + hip_torque_ext
     m_s = -knee_flexion + knee_passive + knee_torque_ext
     return m_t, m_s

@@ -2,7 +2,8 @@
 
 A `ModelSpace` is a subject, the effects switched on in it and the free parameters, each with
 bounds. ``values`` (p,) map to the integrator's flat vectors (`vectors`) without building a
-`Subject` on every evaluation, and to a `Subject` for the output file (`subject_at`).
+`Subject` on every evaluation, and to a `Subject` for the output file (`subject_at`), both
+through one `fesloop.leg.parameters.ParameterSpace` of the subject parameters they set.
 
 Base parameters (refit so that a plain parameter error is not taken for a missing effect):
 the two joints' viscosities (N m s/rad), a scale on each joint's passive elastic torque
@@ -18,9 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fesloop.leg import layout
-from fesloop.leg.effects import EFFECTS, effect_arrays
-from fesloop.leg.parameters import EffectConfig, Subject, parameter_vector
+from fesloop.leg.effects import EFFECTS
+from fesloop.leg.parameters import JOINTS, MUSCLES, EffectConfig, ParameterSpace, Subject
 
 __all__ = ["FreeParameter", "ModelSpace", "FREE_EFFECT_PARAMETERS", "CANDIDATES"]
 
@@ -44,7 +44,9 @@ FREE_EFFECT_PARAMETERS: dict[str, tuple[str, ...]] = {
 @dataclass(frozen=True)
 class FreeParameter:
     """One fitted number. ``name`` is 'base.<...>' or '<effect>.<parameter>'; ``null`` the value
-    at which an effect parameter switches its effect off (None: not a switch)."""
+    at which an effect parameter switches its effect off (None: not a switch); ``sets`` the
+    subject parameters (`fesloop.leg.parameters` names) it sets, to its value or, when
+    ``scales``, to their starting values times it."""
 
     name: str
     unit: str
@@ -52,6 +54,8 @@ class FreeParameter:
     lower: float
     upper: float
     null: float | None = None
+    sets: tuple[str, ...] = ()
+    scales: bool = False
 
     @property
     def effect(self) -> str | None:
@@ -59,12 +63,21 @@ class FreeParameter:
         return None if group == "base" else group
 
 
+# c1, c3, c5, c6: the torque-sized coefficients of Eq. 7, which a passive scale multiplies
+_ELASTIC_SCALED = ("c1", "c3", "c5", "c6")
+
+
 def _base_parameters(subject: Subject) -> list[FreeParameter]:
-    params = [FreeParameter(f"base.{joint}_viscosity", "N m s/rad", subject.passive.joint(joint).viscosity, 0.0, 5.0)
-              for joint in layout.JOINTS]
-    params += [FreeParameter(f"base.{joint}_passive_scale", "-", 1.0, 0.3, 3.0) for joint in layout.JOINTS]
-    params += [FreeParameter(f"base.{muscle}_strength_scale", "-", 1.0, 0.3, 2.0) for muscle in layout.MUSCLES]
-    params += [FreeParameter(f"base.{segment}_inertia_scale", "-", 1.0, 0.5, 2.0) for segment in ("thigh", "shank")]
+    params = [FreeParameter(f"base.{joint}_viscosity", "N m s/rad", subject.passive.joint(joint).viscosity, 0.0, 5.0,
+                            sets=(f"passive.{joint}.viscosity",)) for joint in JOINTS]
+    params += [FreeParameter(f"base.{joint}_passive_scale", "-", 1.0, 0.3, 3.0,
+                             sets=tuple(f"passive.{joint}.{c}" for c in _ELASTIC_SCALED), scales=True)
+               for joint in JOINTS]
+    params += [FreeParameter(f"base.{muscle}_strength_scale", "-", 1.0, 0.3, 2.0,
+                             sets=tuple(f"muscles.{muscle}.{a}" for a in ("a0", "a1", "a2")), scales=True)
+               for muscle in MUSCLES]
+    params += [FreeParameter(f"base.{segment}_inertia_scale", "-", 1.0, 0.5, 2.0, sets=(f"{segment}.inertia",),
+                             scales=True) for segment in ("thigh", "shank")]
     return params
 
 
@@ -78,14 +91,8 @@ def effect_parameters(name: str, start_fraction: float = 0.5) -> list[FreeParame
         is_switch = parameter.null != parameter.default
         start = parameter.null + start_fraction * (parameter.default - parameter.null) if is_switch else parameter.default
         out.append(FreeParameter(f"{name}.{parameter_name}", parameter.unit, start, parameter.lower, parameter.upper,
-                                 parameter.null if is_switch else None))
+                                 parameter.null if is_switch else None, sets=(f"effects.{name}.{parameter_name}",)))
     return out
-
-
-# where each base parameter acts in the flat parameter vector
-_PASSIVE_BASE = {"hip": layout.P_PASSIVE_HIP, "knee": layout.P_PASSIVE_KNEE}
-_ELASTIC_SCALED = (0, 2, 4, 5)  # c1, c3, c5, c6: the torque-sized coefficients of Eq. 7
-_SEGMENT_BASE = {"thigh": layout.P_THIGH, "shank": layout.P_SHANK}
 
 
 class ModelSpace:
@@ -109,15 +116,16 @@ class ModelSpace:
         self.parameters: list[FreeParameter] = _base_parameters(subject) if refit_base else []
         for name in self.effects:
             self.parameters += effect_parameters(name)
-        self._p0 = parameter_vector(with_effects)
-        arrays = effect_arrays(with_effects)
+        # every subject parameter a free parameter sets, and which one sets it
+        self._subject_space = ParameterSpace(name for parameter in self.parameters for name in parameter.sets)
+        self._owner = np.array([i for i, parameter in enumerate(self.parameters) for _ in parameter.sets],
+                               dtype=np.int64)
+        self._scaled = np.array([parameter.scales for parameter in self.parameters for _ in parameter.sets], dtype=bool)
+        self._at_start = self._subject_space.vector(with_effects)
+        self._pack = self._subject_space.packer(with_effects)
+        arrays = self._pack.arrays
         self.codes, self.par_offsets, self.state_offsets = arrays.codes, arrays.par_offsets, arrays.state_offsets
-        self._epar0 = arrays.params
         self.rested_state = arrays.rested_state
-        self._effect_index = {}
-        for config, offset in zip(with_effects.effects, arrays.par_offsets):
-            for k, parameter in enumerate(EFFECTS[config.name].parameters):
-                self._effect_index[f"{config.name}.{parameter.name}"] = int(offset) + k
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -153,58 +161,20 @@ class ModelSpace:
             out[i] = self.parameters[i].null
         return out
 
+    def _subject_values(self, values) -> np.ndarray:
+        """The values of the subject parameters that `values` (of the free parameters) set."""
+        mine = np.asarray(values, dtype=float)[self._owner]
+        return np.where(self._scaled, self._at_start * mine, mine)
+
     def vectors(self, values) -> tuple[np.ndarray, np.ndarray]:
         """(p, epar): the integrator's base and effect parameter vectors at `values`."""
-        p = self._p0.copy()
-        epar = self._epar0.copy()
-        for parameter, value in zip(self.parameters, values):
-            name = parameter.name
-            if parameter.effect is not None:
-                epar[self._effect_index[name]] = value
-                continue
-            key = name[len("base."):]
-            if key.endswith("_viscosity"):
-                p[_PASSIVE_BASE[key.split("_")[0]] + layout.PAS_VISCOSITY] = value
-            elif key.endswith("_passive_scale"):
-                base = _PASSIVE_BASE[key.split("_")[0]]
-                for k in _ELASTIC_SCALED:
-                    p[base + k] = self._p0[base + k] * value
-            elif key.endswith("_strength_scale"):
-                muscle = layout.MUSCLES.index(key[: -len("_strength_scale")])
-                base = layout.P_MUSCLES + muscle * layout.MUS_COUNT + layout.MUS_A0
-                p[base:base + 3] = self._p0[base:base + 3] * value
-            elif key.endswith("_inertia_scale"):
-                index = _SEGMENT_BASE[key.split("_")[0]] + layout.SEG_INERTIA
-                p[index] = self._p0[index] * value
-        return p, epar
+        return self._pack(self._subject_values(values))
 
     def subject_at(self, values) -> Subject:
         """The subject (a valid subject-file model) at `values`."""
-        subject = self._template
-        values = dict(zip(self.names, (float(v) for v in values)))
-        passive = subject.passive
-        for joint in layout.JOINTS:
-            old = passive.joint(joint)
-            scale = values.get(f"base.{joint}_passive_scale", 1.0)
-            stiffness = tuple(c * scale if k in _ELASTIC_SCALED else c for k, c in enumerate(old.stiffness))
-            new = dataclasses.replace(old, stiffness=stiffness,
-                                      viscosity=values.get(f"base.{joint}_viscosity", old.viscosity))
-            passive = dataclasses.replace(passive, **{joint: new})
-        muscles = subject.muscles
-        for name in layout.MUSCLES:
-            old = muscles.muscle(name)
-            scale = values.get(f"base.{name}_strength_scale", 1.0)
-            muscles = dataclasses.replace(muscles, **{name: dataclasses.replace(
-                old, torque_angle=tuple(a * scale for a in old.torque_angle))})
-        segments = {}
-        for name in ("thigh", "shank"):
-            old = getattr(subject, name)
-            segments[name] = dataclasses.replace(old, inertia=old.inertia * values.get(f"base.{name}_inertia_scale", 1.0))
-        effects = []
-        for config in subject.effects:
-            # every parameter written out, so the model file says what it assumes
-            params = tuple((parameter.name, values.get(f"{config.name}.{parameter.name}",
-                                                       config.value(parameter.name, parameter.default)))
-                           for parameter in EFFECTS[config.name].parameters)
-            effects.append(EffectConfig(config.name, params))
-        return dataclasses.replace(subject, passive=passive, muscles=muscles, effects=tuple(effects), **segments)
+        subject = self._subject_space.with_vector(self._template, self._subject_values(values))
+        # every effect parameter written out, so the model file says what it assumes
+        effects = tuple(EffectConfig(config.name, tuple((parameter.name, config.value(parameter.name, parameter.default))
+                                                        for parameter in EFFECTS[config.name].parameters))
+                        for config in subject.effects)
+        return dataclasses.replace(subject, effects=effects)

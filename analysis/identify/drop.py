@@ -45,7 +45,7 @@ from fesloop.analysis.identify.data import (read_columns, require_increasing, re
                                             require_span)
 from fesloop.analysis.identify.estimate import Estimate, fit_least_squares, make_estimate
 from fesloop.errors import UserError
-from fesloop.leg.parameters import Subject, parameter_vector
+from fesloop.leg.parameters import Subject
 
 __all__ = ["DropFit", "read_drop", "second_order_response", "fit_second_order", "effective_parameters",
            "fit_drop_model", "fit_drop", "DEFAULT_FREE", "ASSUMPTIONS", "MIN_ROWS", "MIN_SPAN"]
@@ -61,8 +61,6 @@ MIN_SPAN = np.radians(2.0)
 MAX_DAMPING_RATIO = 0.95
 MIN_EXPLAINED = 0.5
 """The second-order response must explain this fraction of the angle's variance, else it is noise."""
-_BOUNDS = {"c1": (0.0, np.inf), "c2": (0.0, np.inf), "c3": (0.0, np.inf), "c4": (-np.inf, 0.0),
-           "c5": (-np.inf, np.inf), "c6": (-np.inf, np.inf), "viscosity": (0.0, np.inf), "inertia": (0.0, np.inf)}
 
 
 @dataclass(frozen=True)
@@ -240,8 +238,8 @@ def fit_drop_model(subject: Subject, joint: str, time, angle, *, free=DEFAULT_FR
     angle = np.asarray(angle, dtype=float)
     second_order = fit_second_order(time, angle) if second_order is None else second_order
     start = _start_values(subject, joint, free, second_order, other_angle)
-    p = parameter_vector(subject)
-    index = [joint_model.parameter_index(joint, n) for n in free]
+    space = joint_model.space(joint, free)
+    pack = space.packer(subject)
     t = time - time[0]
     # (a)'s velocity at release: -sigma magnitude + w_d quadrature
     wn, zeta = second_order["natural_frequency"], second_order["damping_ratio"]
@@ -249,19 +247,17 @@ def fit_drop_model(subject: Subject, joint: str, time, angle, *, free=DEFAULT_FR
                         + wn * np.sqrt(1.0 - zeta ** 2) * second_order["quadrature"])
 
     def simulate(x):
-        q = p.copy()
-        q[index] = x[:-2]
-        return joint_model.pendulum(q, joint, t, x[-2], x[-1], other_angle, max_step)[0]
+        return joint_model.pendulum(pack(x[:-2])[0], joint, t, x[-2], x[-1], other_angle, max_step)[0]
 
     def residual(x):
         out = simulate(x) - angle
         return np.where(np.isfinite(out), out, 10.0)
 
     x0 = [start[n] for n in free] + [second_order["offset"] + second_order["magnitude"], release_velocity]
-    lower = [_BOUNDS[n][0] for n in free] + [-np.inf, -np.inf]
-    upper = [_BOUNDS[n][1] for n in free] + [np.inf, np.inf]
+    lower = list(space.lower) + [-np.inf, -np.inf]
+    upper = list(space.upper) + [np.inf, np.inf]
     names = free + ("release_angle", "release_velocity")
-    units = tuple(joint_model.UNITS[n] for n in free) + ("rad", "rad/s")
+    units = space.units + ("rad", "rad/s")
     estimate = fit_least_squares(residual, x0, names, units, lower=lower, upper=upper, residual_unit="rad",
                                  diff_step=1e-7)
     return estimate, simulate(estimate.values)

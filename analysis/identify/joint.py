@@ -17,8 +17,9 @@ so these are exact, not approximations. Every term comes from `fesloop.leg.equat
 (`mass_matrix`, `bias_terms`, `passive_torque`); `pendulum` integrates the free joint with
 fixed-step RK4 (steps no longer than max_step, landing on every sample), compiled with numba.
 
-Parameters are addressed by name (`PARAMETERS`: c1..c6, viscosity, inertia) and read from or
-written to a `Subject` with `parameter_values` / `with_parameters`.
+Parameters are addressed by name (`PARAMETERS`: c1..c6, viscosity, inertia); `space` gives the
+`fesloop.leg.parameters.ParameterSpace` of some of them, which reads them from a `Subject`,
+writes them into one and into the integrator's vector (`parameter_values`, `with_parameters`).
 """
 
 from __future__ import annotations
@@ -29,17 +30,13 @@ import numba
 import numpy as np
 
 from fesloop.leg import equations as eq
-from fesloop.leg.layout import P_PASSIVE_HIP, P_PASSIVE_KNEE, P_SHANK, P_THIGH, PAS_VISCOSITY, SEG_INERTIA
-from fesloop.leg.parameters import Subject, parameter_vector
+from fesloop.leg.parameters import ParameterSpace, Subject, parameter_vector
 
-__all__ = ["JOINT_INDEX", "PARAMETERS", "UNITS", "inertia", "gravity_torque", "gravity_stiffness",
-           "passive_torques", "passive_stiffness", "pendulum", "parameter_index", "parameter_values",
-           "with_parameters", "subject_keys"]
+__all__ = ["JOINT_INDEX", "PARAMETERS", "inertia", "gravity_torque", "gravity_stiffness", "passive_torques",
+           "passive_stiffness", "pendulum", "space", "parameter_values", "with_parameters", "subject_keys"]
 
 JOINT_INDEX = {"hip": 0, "knee": 1}
 PARAMETERS = ("c1", "c2", "c3", "c4", "c5", "c6", "viscosity", "inertia")
-UNITS = {"c1": "N m", "c2": "1/rad", "c3": "N m", "c4": "1/rad", "c5": "N m", "c6": "N m/rad",
-         "viscosity": "N m s/rad", "inertia": "kg m^2"}
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
@@ -50,67 +47,41 @@ def _joint(joint: str) -> int:
     return JOINT_INDEX[joint]
 
 
-def parameter_index(joint: str, name: str) -> int:
-    """Where `name` (c1..c6, viscosity, inertia) of `joint` sits in the parameter vector.
+def _subject_parameter(joint: str, name: str) -> str:
+    """The `fesloop.leg.parameters` name of `joint`'s `name` (c1..c6, viscosity, inertia).
 
     inertia is the segment's own inertia about its centre of mass: the shank's J_CS for the
     knee, the thigh's J_CT for the hip (the shank's is measured at the knee first).
     """
-    base = P_PASSIVE_HIP if _joint(joint) == 0 else P_PASSIVE_KNEE
-    if name in PARAMETERS[:6]:
-        return base + PARAMETERS.index(name)
-    if name == "viscosity":
-        return base + PAS_VISCOSITY
+    _joint(joint)
+    if name not in PARAMETERS:
+        raise ValueError(f"unknown parameter {name!r} (expected one of: {', '.join(PARAMETERS)})")
     if name == "inertia":
-        return (P_THIGH if joint == "hip" else P_SHANK) + SEG_INERTIA
-    raise ValueError(f"unknown parameter {name!r} (expected one of: {', '.join(PARAMETERS)})")
+        return f"{'thigh' if joint == 'hip' else 'shank'}.inertia"
+    return f"passive.{joint}.{name}"
+
+
+def space(joint: str, names) -> ParameterSpace:
+    """The parameters `names` (some of `PARAMETERS`) of `joint`, in that order: their values,
+    SI units and bounds, and how they are written into a subject or the integrator's vector."""
+    return ParameterSpace(_subject_parameter(joint, name) for name in names)
 
 
 def subject_keys(joint: str, names) -> list[str]:
-    """The subject-file keys that parameters `names` of `joint` live in, in file order."""
-    keys = []
-    if any(n in PARAMETERS[:6] for n in names):
-        keys.append(f"passive.{joint}.stiffness")
-    if "viscosity" in names:
-        keys.append(f"passive.{joint}.viscosity")
-    if "inertia" in names:
-        keys.append(f"{'thigh' if joint == 'hip' else 'shank'}.inertia")
-    return keys
+    """The subject-file keys that parameters `names` of `joint` live in, in `PARAMETERS` order."""
+    return list(space(joint, sorted(names, key=PARAMETERS.index)).keys)
 
 
 def parameter_values(subject: Subject, joint: str, names) -> np.ndarray:
-    p = parameter_vector(subject)
-    return np.array([p[parameter_index(joint, n)] for n in names])
+    return space(joint, names).vector(subject)
 
 
 def with_parameters(subject: Subject, joint: str, values: dict[str, float]) -> Subject:
-    """A copy of `subject` with the named parameters of `joint` replaced (dataclasses.replace)."""
-    passive = subject.passive.joint(joint)
-    stiffness = list(passive.stiffness)
-    viscosity = passive.viscosity
-    for name, value in values.items():
-        parameter_index(joint, name)  # validates the name
-        if name in PARAMETERS[:6]:
-            stiffness[PARAMETERS.index(name)] = float(value)
-        elif name == "viscosity":
-            viscosity = float(value)
-    new_passive = dataclasses.replace(passive, stiffness=tuple(stiffness), viscosity=viscosity)
-    subject = dataclasses.replace(subject, passive=dataclasses.replace(subject.passive, **{joint: new_passive}))
-    if "inertia" in values:
-        segment = "thigh" if joint == "hip" else "shank"
-        subject = dataclasses.replace(subject, **{segment: dataclasses.replace(getattr(subject, segment),
-                                                                               inertia=float(values["inertia"]))})
-    return subject
+    """A copy of `subject` with the named parameters of `joint` replaced."""
+    return space(joint, values).with_vector(subject, list(values.values()))
 
 
 # --- compiled kernels ----------------------------------------------------------------------------
-
-@_jit
-def _passive(p, joint, angle, velocity):
-    base = P_PASSIVE_HIP if joint == 0 else P_PASSIVE_KNEE
-    return eq.passive_torque(p[base], p[base + 1], p[base + 2], p[base + 3], p[base + 4], p[base + 5],
-                             p[base + PAS_VISCOSITY], angle, velocity)
-
 
 @_jit
 def _inertia(p, joint, angle, other):
@@ -133,7 +104,7 @@ def _gravity(p, joint, angle, other):
 @_jit
 def _acceleration(p, joint, other, angle, velocity, applied):
     # the locked joint's velocity is 0, so Eq. 5's velocity terms vanish from the free row
-    return (applied - _gravity(p, joint, angle, other) - _passive(p, joint, angle, velocity)) \
+    return (applied - _gravity(p, joint, angle, other) - eq.joint_passive_torque(p, joint, angle, velocity)) \
         / _inertia(p, joint, angle, other)
 
 
@@ -164,7 +135,7 @@ def _map(p, joint, kind, angles, velocities, other):
     out = np.empty(angles.size)
     for i in range(angles.size):
         if kind == 0:
-            out[i] = _passive(p, joint, angles[i], velocities[i])
+            out[i] = eq.joint_passive_torque(p, joint, angles[i], velocities[i])
         else:
             out[i] = _gravity(p, joint, angles[i], other)
     return out

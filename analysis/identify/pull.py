@@ -35,7 +35,7 @@ from fesloop.analysis.identify import joint as joint_model
 from fesloop.analysis.identify.data import read_columns, require_radians, require_rows, require_span
 from fesloop.analysis.identify.estimate import Estimate, fit_least_squares
 from fesloop.errors import UserError
-from fesloop.leg.parameters import Subject, parameter_vector
+from fesloop.leg.parameters import Subject
 
 __all__ = ["PullFit", "read_pull", "elastic_torque", "fit_pull", "MIN_ROWS", "MIN_SPAN"]
 
@@ -132,17 +132,13 @@ def fit_pull(subject: Subject, joint: str, angle, torque, velocity=None, *, othe
     if not np.all(np.isfinite(elastic)):
         raise UserError(f"{source}: column 'torque' is not finite after subtracting gravity")
     starts = [_start(angle, elastic), np.array(subject.passive.joint(joint).stiffness, dtype=float)]
-    lower = [0.0, 0.0, 0.0, -np.inf, -np.inf, -np.inf]
-    upper = [np.inf, np.inf, np.inf, 0.0, np.inf, np.inf]
-    units = tuple(joint_model.UNITS[n] for n in NAMES)
+    # c1, c2, c3 >= 0 and c4 <= 0: the bounds of the model's conventions
+    space = joint_model.space(joint, NAMES)
     # Eq. 7 itself comes from fesloop.leg.equations (through the joint module), at zero velocity
-    p = parameter_vector(subject)
-    index = [joint_model.parameter_index(joint, n) for n in NAMES]
+    pack = space.packer(subject)
 
     def residual(c):
-        q = p.copy()
-        q[index] = c
-        return joint_model.passive_torques(q, joint, angle) - elastic
+        return joint_model.passive_torques(pack(c)[0], joint, angle) - elastic
 
     best = None
     for start in starts:
@@ -151,8 +147,8 @@ def fit_pull(subject: Subject, joint: str, angle, torque, velocity=None, *, othe
         start[3] = min(start[3], -1e-3)
         start[0] = max(start[0], 1e-6)
         start[2] = max(start[2], 1e-6)
-        estimate = fit_least_squares(residual, start, NAMES, units,
-                                     lower=lower, upper=upper, jac=lambda c: _jacobian(c, angle),
+        estimate = fit_least_squares(residual, start, NAMES, space.units,
+                                     lower=space.lower, upper=space.upper, jac=lambda c: _jacobian(c, angle),
                                      residual_unit="N m", max_nfev=200 * len(NAMES))
         if best is None or estimate.rms < best.rms:
             best = estimate

@@ -12,8 +12,8 @@ import math
 import numba
 
 from fesloop.leg.effects.spec import EffectParameter, EffectSpec
-from fesloop.leg.layout import (P_PASSIVE_HIP, P_PASSIVE_KNEE, X_HIP_ANGLE, X_HIP_VELOCITY, X_KNEE_ANGLE,
-                                X_KNEE_VELOCITY)
+from fesloop.leg.equations import joint_passive_torque
+from fesloop.leg.layout import X_HIP_ANGLE, X_HIP_VELOCITY, X_KNEE_ANGLE, X_KNEE_VELOCITY
 
 CODE = 4
 SPEC = EffectSpec(
@@ -29,14 +29,9 @@ SPEC = EffectSpec(
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _elastic(p, base, angle):
-    return p[base] * math.exp(p[base + 1] * angle) - p[base + 2] * math.exp(p[base + 3] * angle) \
-        + p[base + 4] + p[base + 5] * angle
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def torque(epar, po, x, so, p):
     fraction, smoothing = epar[po], epar[po + 1]
-    hip = abs(_elastic(p, P_PASSIVE_HIP, x[X_HIP_ANGLE])) * math.tanh(x[X_HIP_VELOCITY] / smoothing)
-    knee = abs(_elastic(p, P_PASSIVE_KNEE, x[X_KNEE_ANGLE])) * math.tanh(x[X_KNEE_VELOCITY] / smoothing)
+    # tau_el: Eq. 7 at zero velocity
+    hip = abs(joint_passive_torque(p, 0, x[X_HIP_ANGLE], 0.0)) * math.tanh(x[X_HIP_VELOCITY] / smoothing)
+    knee = abs(joint_passive_torque(p, 1, x[X_KNEE_ANGLE], 0.0)) * math.tanh(x[X_KNEE_VELOCITY] / smoothing)
     return -fraction * hip, -fraction * knee  # flexion direction: opposes the motion
