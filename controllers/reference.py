@@ -46,7 +46,6 @@ Relative paths resolve against the directory of the session config (`build_refer
 from __future__ import annotations
 
 import bisect
-import csv
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -54,6 +53,7 @@ from pathlib import Path
 
 from fesloop.controllers.base import ReferenceSample
 from fesloop.errors import UserError
+from fesloop.leg.csvfile import read_columns
 from fesloop.tomlcheck import Table
 
 __all__ = ["JointProfile", "FileProfile", "Reference", "build_reference", "load_file_profile", "attach_trajectory",
@@ -197,47 +197,25 @@ def load_file_profile(path: str | Path, joint: str, *, period_s: float | None = 
 
 
 def _read_columns(path: Path, joint: str, where: str) -> tuple[list[float], list[float]]:
+    """(time s, angle rad) of `joint`'s reference file; every error after `where`."""
+    names = [name for name, _ in _ANGLE_COLUMNS[joint]]
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"{where}{path}: reference file not found") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise UserError(f"{where}{path}: cannot read the reference file ({error})") from None
-    lines = [(number, line) for number, line in enumerate(text.splitlines(), 1)
-             if line.strip() and not line.lstrip().startswith("#")]
-    if not lines:
-        raise UserError(f"{where}{path}: empty reference file (expected a header row with time and {joint}_angle)")
-    rows = list(csv.reader([line for _, line in lines]))
-    header = [name.strip() for name in rows[0]]
-    if "time" not in header:
-        raise UserError(f"{where}{path}: no column 'time' (columns: {', '.join(header)})")
-    found = [(name, factor) for name, factor in _ANGLE_COLUMNS[joint] if name in header]
-    if not found:
-        names = " or ".join(repr(name) for name, _ in _ANGLE_COLUMNS[joint])
-        raise UserError(f"{where}{path}: no column {names} (columns: {', '.join(header)})")
-    column, factor = found[0]
-    t_index, a_index = header.index("time"), header.index(column)
-    time, angle, numbers = [], [], []
-    for (number, _), row in zip(lines[1:], rows[1:]):
-        numbers.append(number)
-        if len(row) != len(header):
-            raise UserError(f"{where}{path}: line {number}: {len(row)} fields, the header has {len(header)}")
-        for index, name, out, scale in ((t_index, "time", time, 1.0), (a_index, column, angle, factor)):
-            try:
-                value = float(row[index])
-            except ValueError:
-                value = math.nan
-            if not math.isfinite(value):
-                raise UserError(f"{where}{path}: line {number}: {name}: expected a finite number, "
-                                f"got {row[index].strip()!r}")
-            out.append(value * scale)
-    if len(time) < 4:
-        raise UserError(f"{where}{path}: {len(time)} samples; a reference needs at least 4")
-    for k in range(1, len(time)):
-        if not time[k] > time[k - 1]:
-            raise UserError(f"{where}{path}: line {numbers[k]}: time: expected strictly increasing times, got "
-                            f"{time[k]:g} after {time[k - 1]:g}")
-    return time, angle
+        columns = read_columns(path, ("time",), tuple(names), what="reference", other_columns=True)
+        found = [(name, factor) for name, factor in _ANGLE_COLUMNS[joint] if name in columns]
+        if not found:
+            raise UserError(f"{path}: no column {' or '.join(repr(name) for name in names)} "
+                            f"(columns: {', '.join(columns.header)})")
+        column, factor = found[0]
+        time, angle = columns["time"], columns[column] * factor
+        if time.size < 4:
+            raise UserError(f"{path}: {time.size} samples; a reference needs at least 4")
+        for k in range(1, time.size):
+            if not time[k] > time[k - 1]:
+                raise columns.error(k, "time", f"expected strictly increasing times, got {time[k]:g} after "
+                                    f"{time[k - 1]:g}")
+    except UserError as error:
+        raise UserError(f"{where}{error}") from None
+    return time.tolist(), angle.tolist()
 
 
 def _file_profile(table: Table, joint: str, base: Path) -> FileProfile:

@@ -1,6 +1,6 @@
 """Trial files (CSV): what was measured, and what drove the leg.
 
-Columns (header row; any order):
+Columns (header row; any order; read by `fesloop.leg.csvfile`, which skips blank and ``#`` lines):
   time                      s, strictly increasing (required)
   hip_angle, knee_angle     rad, flexion positive (required)
   u_hip_flexor, u_hip_extensor, u_knee_flexor, u_knee_extensor
@@ -16,13 +16,12 @@ Without velocities a trial starts at rest: velocities 0, activations 0, effect s
 from __future__ import annotations
 
 import csv
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from fesloop.errors import UserError
+from fesloop.leg.csvfile import read_columns
 from fesloop.leg.layout import MUSCLES
 
 __all__ = ["Trial", "read_trial", "write_trial", "TRIAL_COLUMNS"]
@@ -63,91 +62,19 @@ class Trial:
 def read_trial(path: str | Path) -> Trial:
     """Read and check a trial CSV; every problem is a `UserError` naming file, row, column."""
     path = Path(path)
-    try:
-        # utf-8-sig: a byte-order mark (spreadsheet exports add one) is not part of the header
-        handle = path.open(newline="", encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise UserError(f"{path}: trial file not found") from None
-    except OSError as error:
-        raise UserError(f"{path}: cannot read trial file ({error.strerror})") from None
-    with handle:
-        try:
-            header, rows, lines = _read_rows(path, handle)
-        except UnicodeDecodeError as error:
-            raise UserError(f"{path}: not a UTF-8 text file (byte {error.start}: {error.reason})") from None
-    return _build_trial(path, header, rows, lines)
-
-
-def read_number_rows(path: Path, reader, header: list[str]) -> tuple[list[list[float]], list[int]]:
-    """The remaining rows of a CSV `reader` as finite numbers, and each row's line number in the
-    file (blank lines skipped); a `UserError` naming the file, row and column otherwise."""
-    rows, lines = [], []
-    try:
-        for row in reader:
-            line_number = reader.line_num
-            if not row or all(not cell.strip() for cell in row):
-                continue
-            if len(row) != len(header):
-                raise UserError(f"{path}: row {line_number} has {len(row)} fields, expected {len(header)}")
-            values = []
-            for column, cell in zip(header, row):
-                try:
-                    value = float(cell)
-                except ValueError:
-                    raise UserError(f"{path}: row {line_number}, column {column!r}: expected a number, "
-                                    f"got {cell.strip()!r}") from None
-                if not math.isfinite(value):
-                    raise UserError(f"{path}: row {line_number}, column {column!r}: expected a finite number, "
-                                    f"got {cell.strip()!r}")
-                values.append(value)
-            rows.append(values)
-            lines.append(line_number)
-    except csv.Error as error:
-        raise UserError(f"{path}: not a CSV file ({error})") from None
-    return rows, lines
-
-
-def _read_rows(path: Path, handle):
-    """The stripped header, the rows of numbers and each row's line number in the file."""
-    reader = csv.reader(handle)
-    try:
-        header = next(reader)
-    except StopIteration:
-        raise UserError(f"{path}: empty file, expected a header row with {', '.join(REQUIRED)}") from None
-    except csv.Error as error:
-        raise UserError(f"{path}: not a CSV file ({error})") from None
-    header = [column.strip() for column in header]
-    for column in header:
-        if column not in TRIAL_COLUMNS:
-            raise UserError(f"{path}: unknown column {column!r} (expected some of: {', '.join(TRIAL_COLUMNS)})")
-    for column in header:
-        if header.count(column) > 1:
-            raise UserError(f"{path}: column {column!r} appears {header.count(column)} times in the header")
-    for column in REQUIRED:
-        if column not in header:
-            raise UserError(f"{path}: missing column {column!r} (required: {', '.join(REQUIRED)})")
-    rows, lines = read_number_rows(path, reader, header)
-    return header, rows, lines
-
-
-def _build_trial(path: Path, header, rows, lines) -> Trial:
-    if not rows:
-        raise UserError(f"{path}: no data rows after the header")
-    data = np.array(rows, dtype=float)
-    columns = {name: data[:, index] for index, name in enumerate(header)}
+    columns = read_columns(path, REQUIRED, TRIAL_COLUMNS[len(REQUIRED):], what="trial")
     time = columns["time"]
     steps = np.diff(time)
     if np.any(steps <= 0):
         bad = int(np.argmax(steps <= 0))
-        raise UserError(f"{path}: row {lines[bad + 1]}, column 'time': expected strictly increasing time, "
-                        f"got {time[bad + 1]!r} after {time[bad]!r}")
+        raise columns.error(bad + 1, "time", f"expected strictly increasing time, got {time[bad + 1]!r} after "
+                            f"{time[bad]!r}")
     n = time.size
     levels = np.column_stack([columns.get(c, np.zeros(n)) for c in LEVEL_COLUMNS])
     outside = (levels < 0.0) | (levels > 1.0)
     if outside.any():
         row, muscle = np.argwhere(outside)[0]
-        raise UserError(f"{path}: row {lines[row]}, column {LEVEL_COLUMNS[muscle]!r}: expected a level in [0, 1], "
-                        f"got {levels[row, muscle]!r}")
+        raise columns.error(row, LEVEL_COLUMNS[muscle], f"expected a level in [0, 1], got {levels[row, muscle]!r}")
     torques = np.column_stack([columns.get(c, np.zeros(n)) for c in TORQUE_COLUMNS])
     return Trial(
         time=time,

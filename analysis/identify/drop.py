@@ -41,10 +41,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from fesloop.analysis.identify import joint as joint_model
-from fesloop.analysis.identify.data import (read_columns, require_increasing, require_radians, require_rows,
-                                            require_span)
+from fesloop.analysis.identify.data import require_increasing, require_radians, require_rows, require_span
 from fesloop.analysis.identify.estimate import Estimate, fit_least_squares, make_estimate
 from fesloop.errors import UserError
+from fesloop.leg.csvfile import read_columns
 from fesloop.leg.parameters import Subject
 
 __all__ = ["DropFit", "read_drop", "second_order_response", "fit_second_order", "effective_parameters",
@@ -90,7 +90,7 @@ class DropFit:
 
 def read_drop(path) -> dict[str, np.ndarray]:
     """The drop-test CSV's columns time and angle, checked."""
-    columns = read_columns(path, ("time", "angle"), what="drop test")
+    columns = dict(read_columns(path, ("time", "angle"), what="drop test"))
     require_rows(path, columns["time"].size, MIN_ROWS, "to fit a damped oscillation")
     require_increasing(path, "time", columns["time"])
     require_radians(path, "angle", columns["angle"])

@@ -27,10 +27,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fesloop.analysis.identify.data import read_columns, require_radians, require_rows
+from fesloop.analysis.identify.data import require_radians, require_rows
 from fesloop.analysis.identify.estimate import Estimate, fit_least_squares, make_estimate
 from fesloop.errors import UserError
 from fesloop.leg import equations as eq
+from fesloop.leg.csvfile import read_columns
 from fesloop.leg.parameters import MUSCLES, Subject
 
 __all__ = ["IsokineticFit", "read_isokinetic", "fit_torque_angle", "fit_torque_velocity", "fit_isokinetic",
@@ -76,7 +77,8 @@ class IsokineticFit:
 def read_isokinetic(path, level: float | None = None) -> dict[str, np.ndarray]:
     """The dynamometer CSV's columns angle, velocity, torque and level ((n,), from `level` or 1
     when the file has no level column)."""
-    columns = read_columns(path, ("angle", "velocity", "torque"), ("level",), what="isokinetic")
+    table = read_columns(path, ("angle", "velocity", "torque"), ("level",), what="isokinetic")
+    columns = dict(table)
     n = columns["angle"].size
     require_rows(path, n, 5, "(isometric rows at 3 or more angles and isokinetic rows)")
     require_radians(path, "angle", columns["angle"])
@@ -85,8 +87,8 @@ def read_isokinetic(path, level: float | None = None) -> dict[str, np.ndarray]:
             raise UserError(f"{path}: has a 'level' column; --level is for files without one")
         bad = (columns["level"] <= 0.0) | (columns["level"] > 1.0)
         if bad.any():
-            raise UserError(f"{path}: column 'level': expected a stimulation level in (0, 1], got "
-                            f"{columns['level'][np.argmax(bad)]!r} (data row {int(np.argmax(bad)) + 1})")
+            row = int(np.argmax(bad))
+            raise table.error(row, "level", f"expected a stimulation level in (0, 1], got {columns['level'][row]!r}")
     else:
         level = 1.0 if level is None else float(level)
         if not 0.0 < level <= 1.0:

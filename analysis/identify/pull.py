@@ -32,9 +32,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from fesloop.analysis.identify import joint as joint_model
-from fesloop.analysis.identify.data import read_columns, require_radians, require_rows, require_span
+from fesloop.analysis.identify.data import require_radians, require_rows, require_span
 from fesloop.analysis.identify.estimate import Estimate, fit_least_squares
 from fesloop.errors import UserError
+from fesloop.leg.csvfile import read_columns
 from fesloop.leg.parameters import Subject
 
 __all__ = ["PullFit", "read_pull", "elastic_torque", "fit_pull", "MIN_ROWS", "MIN_SPAN"]
@@ -66,7 +67,7 @@ class PullFit:
 
 def read_pull(path) -> dict[str, np.ndarray]:
     """The pull-test CSV's columns: angle, torque and optionally velocity."""
-    columns = read_columns(path, ("angle", "torque"), ("velocity",), what="pull test")
+    columns = dict(read_columns(path, ("angle", "torque"), ("velocity",), what="pull test"))
     require_rows(path, columns["angle"].size, MIN_ROWS, "to fit Eq. 7's six coefficients")
     require_radians(path, "angle", columns["angle"])
     require_span(path, "angle", columns["angle"], MIN_SPAN, "rad", "(pull the joint slowly through its range)")
