@@ -2,7 +2,7 @@
 
     fesloop animate FILE --out leg.gif [--fps 25] [--start S] [--end S] [--model M.toml]
 
-Geometry (``MODEL.md``): the sagittal plane, x forward, y up (gravity along -y), the hip fixed
+Geometry (``docs/MODEL.md``): the sagittal plane, x forward, y up (gravity along -y), the hip fixed
 at the origin. The hip angle is the thigh's angle from the downward vertical (flexion forward,
 toward +x); the knee angle the shank's relative to the thigh (0 = straight); the shank's
 absolute angle is phi = hip - knee. `pose_points` gives the hip, knee, ankle and toe (m):

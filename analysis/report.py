@@ -4,7 +4,7 @@
     report = session_report(data)                                  # a JSON-able dict
     write_report("recordings/...mcap", out_dir=None)               # report.json + PNGs
 
-Conventions (``MODEL.md``): angles rad in the data, degrees in the report; times s; session
+Conventions (``docs/MODEL.md``): angles rad in the data, degrees in the report; times s; session
 time of a tick-carrying message is ``tick / rate_hz`` (tick 0 at 0 s), the time axis of every
 figure. Muscles in `MUSCLES` order.
 

@@ -1,6 +1,6 @@
 """Linearise the leg at a session's operating point and propose PID gains (python-control).
 
-Conventions: ``MODEL.md`` (rad, rad/s, N m, s; flexion positive). Every transfer function here
+Conventions: ``docs/MODEL.md`` (rad, rad/s, N m, s; flexion positive). Every transfer function here
 has the joint's net activation u in (positive = flexor, as `fesloop.controllers.pid`) and
 the joint's flexion angle in rad out.
 

@@ -1,6 +1,6 @@
 """The leg model of Radulovic, Popovic and Jaukovic (2003): two links, four muscles.
 
-Conventions for every module here (``MODEL.md``): planar sagittal model, hip fixed, gravity
+Conventions for every module here (``docs/MODEL.md``): planar sagittal model, hip fixed, gravity
 along -Y; angles in rad, flexion positive (hip: thigh from the downward vertical; knee: shank
 relative to the thigh, 0 = full extension); velocities rad/s; torques N m, M_T in the hip's
 flexion direction, M_S in the knee's EXTENSION direction; time s; stimulation levels and

@@ -1,6 +1,6 @@
 """The paper's equations as pure, compiled scalar functions (Eq. 1-7).
 
-Conventions: ``MODEL.md``. Every angle is a joint's flexion angle in rad, every velocity its
+Conventions: ``docs/MODEL.md``. Every angle is a joint's flexion angle in rad, every velocity its
 flexion velocity in rad/s, every torque in N m. These are the only implementations of the
 equations: the integrator, the inverse dynamics of the feedforward controller and the
 identification fits all call them. They are numba-compiled and callable from Python too.

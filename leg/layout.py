@@ -1,7 +1,10 @@
 """Index layout of the flat arrays the compiled integrator works on.
 
 Python code uses named fields (`Subject`, `LegState`); only the compiled kernels and the
-packers next to them use these indices. One place defines them, so they never drift.
+packers next to them use these indices. One place defines them, so they never drift. The
+parameter-vector indices (P_*, SEG_*, PAS_*, MUS_*) are private to `fesloop.leg`: elsewhere
+parameters are addressed by name (`fesloop.leg.parameters.ParameterSpace`) and the vector is
+read through `fesloop.leg.equations` (tests/test_parameters.py checks this).
 
 State vector x (length STATE_BASE + effect states):
     0 hip_angle, 1 knee_angle (rad, flexion positive),

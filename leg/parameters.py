@@ -1,12 +1,15 @@
 """Subject parameters: the immutable description of one person's leg (Eq. 1-7).
 
-Conventions (see ``MODEL.md``): SI units, angles in rad with flexion positive, the hip fixed
+Conventions (see ``docs/MODEL.md``): SI units, angles in rad with flexion positive, the hip fixed
 in space, gravity along -Y. A `Subject` is built once (from a subject file, see
 `fesloop.leg.subject_file`) and never changed; a fit makes a new one with
 `dataclasses.replace`. Mutable state lives in `fesloop.leg.state.LegState`.
 
 The compiled integrator reads a flat float64 vector; `parameter_vector` packs a subject into
-it in the order of `fesloop.leg.layout`.
+it in the order of `fesloop.leg.layout`. Every number of a subject also has a name
+(`BASE_PARAMETERS`, "effects.<effect>.<parameter>"); a `ParameterSpace` of some names reads
+them from a subject, writes them into a copy, or into the integrator's vectors: the one
+name <-> vector mapping that identification and discovery share.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ returns a `SimulationResult` sampled at the trial's time stamps. `simulate_batch
 same for N subjects (parameter sets) and/or N trials on one time grid, in parallel.
 `LegSimulator` advances one leg tick by tick under zero-order-hold stimulation.
 
-Conventions: ``MODEL.md`` (rad, rad/s, N m, s; flexion positive; M_S in extension direction).
+Conventions: ``docs/MODEL.md`` (rad, rad/s, N m, s; flexion positive; M_S in extension direction).
 """
 
 from __future__ import annotations

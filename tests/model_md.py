@@ -1,11 +1,11 @@
-"""MODEL.md written out a second time, in plain numpy, for the tests of the leg model.
+"""docs/MODEL.md written out a second time, in plain numpy, for the tests of the leg model.
 
 Nothing here imports `fesloop.leg.equations` or `fesloop.leg.integrator`: the tests compare
-the compiled model with these formulas, which are typed again from ``MODEL.md`` (Eq. 1-7) and,
-for the energy, from the kinematics of the two segments (not from Eq. 5). Also: small builders
-for subjects and trials.
+the compiled model with these formulas, which are typed again from ``docs/MODEL.md`` (Eq. 1-7)
+and, for the energy, from the kinematics of the two segments (not from Eq. 5). Also: small
+builders for subjects and trials.
 
-Conventions (``MODEL.md``): rad, rad/s, N m, kg, m, s; flexion positive; M_T in the hip's
+Conventions (``docs/MODEL.md``): rad, rad/s, N m, kg, m, s; flexion positive; M_T in the hip's
 flexion direction, M_S in the knee's EXTENSION direction; muscles in the order hip_flexor,
 hip_extensor, knee_flexor, knee_extensor; shank absolute angle phi = hip - knee.
 """
@@ -64,7 +64,7 @@ def staircase(time, steps):
 # --- Eq. 5 --------------------------------------------------------------------------------------
 
 def eq5_terms(s, hip, knee):
-    """(M11, M12, M22, h, g1, g2) of MODEL.md Eq. 5."""
+    """(M11, M12, M22, h, g1, g2) of docs/MODEL.md Eq. 5."""
     m_t, l_t, d_t, j_t = s.thigh.mass, s.thigh.length, s.thigh.com, s.thigh.inertia
     m_s, d_s, j_s = s.shank.mass, s.shank.com, s.shank.inertia
     g = s.gravity
@@ -78,7 +78,7 @@ def eq5_terms(s, hip, knee):
 
 
 def eq5_forward(s, hip, knee, hip_v, knee_v, m_t, m_s):
-    """Solve MODEL.md Eq. 5 for (hip_acc, knee_acc), rad/s^2, given M_T and M_S (N m)."""
+    """Solve docs/MODEL.md Eq. 5 for (hip_acc, knee_acc), rad/s^2, given M_T and M_S (N m)."""
     m11, m12, m22, h, g1, g2 = eq5_terms(s, hip, knee)
     matrix = np.array([[m11, -m12], [m12, -m22]])
     rhs = np.array([m_t - (-2 * h * hip_v * knee_v + h * knee_v ** 2 + g1),

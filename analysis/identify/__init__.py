@@ -1,9 +1,9 @@
 """Identification: customise the leg model to a person from the experiments of Section III.
 
-One module per experiment (``MODEL.md``, "The experiments that customise the model"):
-`pull` (Eq. 7's passive stiffness from a slow pull), `drop` (the pendulum test: a second-order
-fit and a full nonlinear fit of viscosity and passive parameters), `isokinetic` (Eq. 3 and 4
-from dynamometer contractions). Each takes numpy arrays (rad, rad/s, N m, s) and a `Subject`
+One module per experiment (``docs/MODEL.md``, "One joint alone: the identification
+experiments"): `pull` (Eq. 7's passive stiffness from a slow pull), `drop` (the pendulum test:
+a second-order fit and a full nonlinear fit of viscosity and passive parameters), `isokinetic`
+(Eq. 3 and 4 from dynamometer contractions). Each takes numpy arrays (rad, rad/s, N m, s) and a `Subject`
 to start from and returns a result with an `Estimate` (values, 95 % intervals, correlations)
 and the fitted `Subject`. `fesloop fit` is the command-line front end.
 """

@@ -1,6 +1,6 @@
 """One joint alone, the other locked: Eq. 5 reduced, for the pull and drop (pendulum) tests.
 
-Conventions: ``MODEL.md`` (rad, rad/s, N m, kg m^2, s; flexion positive). With one joint held
+Conventions: ``docs/MODEL.md`` (rad, rad/s, N m, kg m^2, s; flexion positive). With one joint held
 still (its velocity and acceleration zero) the free joint's row of Eq. 5 stands alone:
 
     knee, thigh held at hip angle theta_H:

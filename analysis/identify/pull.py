@@ -3,12 +3,13 @@
 Data (CSV, header row, any order):
   angle     rad, the joint's flexion angle (knee: 0 = extended; hip: thigh from the vertical)
   torque    N m, the torque the examiner applied in the joint's FLEXION direction to hold the
-            joint during the slow pull (for the knee that is -M_S,ext of ``MODEL.md``)
+            joint during the slow pull (for the knee that is -M_S,ext of ``docs/MODEL.md``)
   velocity  rad/s, flexion velocity (optional; when given, K * velocity is subtracted with the
             viscosity K from `viscosity` or the model, e.g. from a drop test)
 
-The pull is quasi-static (5-10 s through the range, ``MODEL.md`` Section III), so the inertial
-torque J theta'' is neglected and the joint's balance (`fesloop.analysis.identify.joint`) is
+The pull is quasi-static (5-10 s through the range, the paper's Section III; ``docs/MODEL.md``),
+so the inertial torque J theta'' is neglected and the joint's balance
+(`fesloop.analysis.identify.joint`) is
 
     torque = G(theta) + tau_p(theta, theta'),   G: gravity's torque resisting flexion,
 
