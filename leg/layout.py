@@ -2,9 +2,10 @@
 
 Python code uses named fields (`Subject`, `LegState`); only the compiled kernels and the
 packers next to them use these indices. One place defines them, so they never drift. The
-parameter-vector indices (P_*, SEG_*, PAS_*, MUS_*) are private to `fesloop.leg`: elsewhere
-parameters are addressed by name (`fesloop.leg.parameters.ParameterSpace`) and the vector is
-read through `fesloop.leg.equations` (tests/test_parameters.py checks this).
+indices (P_*, SEG_*, PAS_*, MUS_*, X_*, STATE_BASE) are private to `fesloop.leg`: elsewhere
+parameters are addressed by name (`fesloop.leg.parameters.ParameterSpace`), the parameter
+vector is read through `fesloop.leg.equations` and states through `fesloop.leg.state`
+(`LegState`, `joint_angles`, ...); tests/test_parameters.py checks this.
 
 State vector x (length STATE_BASE + effect states):
     0 hip_angle, 1 knee_angle (rad, flexion positive),

@@ -12,7 +12,7 @@ import numpy as np
 
 from fesloop.leg import layout
 
-__all__ = ["LegState"]
+__all__ = ["LegState", "joint_angles", "joint_velocities", "activations"]
 
 
 @dataclass
@@ -44,3 +44,19 @@ class LegState:
             activation_rate=x[layout.X_ACTIVATION_RATE:layout.X_ACTIVATION_RATE + layout.N_MUSCLES].copy(),
             effect_states=x[layout.STATE_BASE:].copy(),
         )
+
+
+# views into the integrator's states (..., nx), so that no one outside fesloop.leg indexes them
+def joint_angles(states: np.ndarray) -> np.ndarray:
+    """(..., 2) hip and knee flexion angles, rad, of the states (..., nx)."""
+    return states[..., layout.X_HIP_ANGLE:layout.X_KNEE_ANGLE + 1]
+
+
+def joint_velocities(states: np.ndarray) -> np.ndarray:
+    """(..., 2) hip and knee flexion velocities, rad/s, of the states (..., nx)."""
+    return states[..., layout.X_HIP_VELOCITY:layout.X_KNEE_VELOCITY + 1]
+
+
+def activations(states: np.ndarray) -> np.ndarray:
+    """(..., 4) activations A in MUSCLES order of the states (..., nx)."""
+    return states[..., layout.X_ACTIVATION:layout.X_ACTIVATION + layout.N_MUSCLES]

@@ -1,7 +1,7 @@
 """The name <-> vector mapping of subject parameters (`fesloop.leg.parameters.ParameterSpace`):
 every name is one number of the subject and one entry of the integrator's vectors, the three
 ways of writing values (into a subject, into the vectors, back out) agree, and nothing outside
-`fesloop.leg` indexes the parameter vector by a number."""
+`fesloop.leg` indexes the parameter or state vector by a number."""
 
 from __future__ import annotations
 
@@ -106,9 +106,10 @@ def test_an_effect_parameter_needs_the_effect_switched_on(default_subject):
 
 
 def _index_imports(path: Path) -> list[str]:
-    """The parameter-vector indices of fesloop.leg.layout a module uses (P_*, SEG_*, PAS_*, MUS_*)."""
+    """The indices of fesloop.leg.layout a module uses: into the parameter vector (P_*, SEG_*,
+    PAS_*, MUS_*) or the state vector (X_*, STATE_BASE)."""
     def is_index(name):
-        return name.split("_")[0] in ("P", "SEG", "PAS", "MUS")
+        return name.split("_")[0] in ("P", "SEG", "PAS", "MUS", "X") or name == "STATE_BASE"
 
     found = []
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
@@ -119,7 +120,7 @@ def _index_imports(path: Path) -> list[str]:
     return found
 
 
-def test_no_module_outside_leg_indexes_the_parameter_vector_by_a_number():
+def test_no_module_outside_leg_indexes_the_parameter_or_state_vector_by_a_number():
     modules = [p for folder in ("analysis", "controllers", "nodes", "fesloop") for p in (REPO / folder).rglob("*.py")]
     assert modules
     offenders = {str(p.relative_to(REPO)): _index_imports(p) for p in modules if _index_imports(p)}

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fesloop.leg import layout
 from fesloop.leg.integrator import integrate
+from fesloop.leg.state import LegState, joint_angles
 from fesloop.leg.trial import Trial
 
 __all__ = ["PreparedTrial", "prepare", "Engine", "FIT_MAX_STEP"]
@@ -79,10 +79,10 @@ class Engine:
 
     def _one(self, space, values, trial: PreparedTrial, full: bool, max_step: float) -> np.ndarray:
         p, epar = space.vectors(values)
-        x0 = np.concatenate([trial.start, np.zeros(2 * layout.N_MUSCLES), space.rested_state])
+        x0 = LegState(0.0, *trial.start, effect_states=space.rested_state).to_vector()
         states = integrate(p, space.codes, space.par_offsets, space.state_offsets, epar, x0, float(trial.time[0]),
                            trial.time, trial.time, trial.levels, trial.torques, max_step)
-        return states if full else states[:, layout.X_HIP_ANGLE:layout.X_KNEE_ANGLE + 1]
+        return states if full else joint_angles(states)
 
     def run(self, jobs, *, full: bool = False, max_step: float | None = None) -> list[np.ndarray]:
         """Simulate each (space, values, trial) in `jobs`; the angles (n, 2) rad of each, or

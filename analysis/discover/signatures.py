@@ -19,7 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from fesloop.analysis.discover.statistics import correlation_band, noise_level
-from fesloop.leg import layout
+from fesloop.leg.parameters import JOINTS, MUSCLES
+from fesloop.leg.state import activations, joint_angles, joint_velocities
 
 __all__ = ["SIGNATURES", "signature_signals", "residual_signatures", "misfit_segments", "Segment"]
 
@@ -31,14 +32,14 @@ _STRETCH_THRESHOLD = 0.5
 
 def signature_signals(states: np.ndarray, time: np.ndarray, levels: np.ndarray, joint: int) -> dict[str, np.ndarray]:
     """The signature signals (n,) of joint 0 (hip) or 1 (knee) from simulated states (n, nx)."""
-    angle = states[:, layout.X_HIP_ANGLE + joint]
-    velocity = states[:, layout.X_HIP_VELOCITY + joint]
-    flexor, extensor = [m for m in range(layout.N_MUSCLES) if layout.MUSCLE_JOINT[m] == joint]
+    angle = joint_angles(states)[:, joint]
+    velocity = joint_velocities(states)[:, joint]
+    flexor, extensor = MUSCLES.index(f"{JOINTS[joint]}_flexor"), MUSCLES.index(f"{JOINTS[joint]}_extensor")
     dt = np.diff(time, prepend=time[0])
     decay = np.exp(-dt / _LEAK_S)
     fatigue_torque = np.zeros(time.size)
     for muscle, sign in ((flexor, 1.0), (extensor, -1.0)):
-        activation = np.clip(states[:, layout.X_ACTIVATION + muscle], 0.0, None)
+        activation = np.clip(activations(states)[:, muscle], 0.0, None)
         history = np.zeros(time.size)
         for k in range(1, time.size):
             history[k] = history[k - 1] * decay[k] + activation[k] * dt[k]
@@ -56,7 +57,7 @@ def residual_signatures(residuals: list[np.ndarray], signals: list[list[dict]]) 
     """Per joint and signature: correlation with the residual over all trials, its band, and
     whether it lies outside. residuals: per trial (n, 2); signals: per trial, per joint."""
     out = []
-    for joint, joint_name in enumerate(layout.JOINTS):
+    for joint, joint_name in enumerate(JOINTS):
         r = np.concatenate([res[:, joint] for res in residuals])
         for name in SIGNATURES:
             s = np.concatenate([trial_signals[joint][name] for trial_signals in signals])
@@ -85,7 +86,7 @@ def misfit_segments(time: np.ndarray, residuals: np.ndarray, noise_rad: float, *
     width = max(1, int(round(window_s / dt)))
     kernel = np.ones(width) / width
     threshold = max(3.0 * noise_rad / np.sqrt(width), noise_rad)
-    for joint, joint_name in enumerate(layout.JOINTS):
+    for joint, joint_name in enumerate(JOINTS):
         smooth = np.convolve(residuals[:, joint], kernel, mode="same")
         above = np.abs(smooth) > threshold
         edges = np.flatnonzero(np.diff(np.concatenate([[0], above.astype(int), [0]])))

@@ -22,9 +22,9 @@ from fesloop.analysis.discover.selection import ALPHA, Selection, select
 from fesloop.analysis.discover.signatures import (misfit_segments, pooled_noise, residual_signatures,
                                                   signature_signals)
 from fesloop.analysis.discover.space import CANDIDATES, ModelSpace
-from fesloop.leg import layout
 from fesloop.leg.parameters import Subject
 from fesloop.leg.simulation import DEFAULT_MAX_STEP
+from fesloop.leg.state import joint_angles
 from fesloop.leg.trial import Trial
 
 __all__ = ["Discovery", "TrialGap", "discover"]
@@ -93,7 +93,7 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
             # the signatures are read off the refitted base model's own states
             states = accurate.run(((ModelSpace(refit_subject, (), refit_base=False), np.zeros(0), t)
                                    for t in everything), full=True)
-            refit = [s[:, layout.X_HIP_ANGLE:layout.X_KNEE_ANGLE + 1] for s in states]
+            refit = [joint_angles(s) for s in states]
             simulations = engine.simulations + accurate.simulations
             simulated_seconds = engine.simulated_seconds + accurate.simulated_seconds
     gaps = []
