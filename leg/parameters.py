@@ -240,10 +240,11 @@ def _base_values(subject: Subject) -> dict[str, float]:
 
 def _with_base_values(subject: Subject, values: dict[str, float]) -> Subject:
     """`subject` with the base-model numbers in `values` (by name) replaced."""
+    current = _base_values(subject)
+
     def get(name):
         return float(values[name]) if name in values else current[name]
 
-    current = _base_values(subject)
     segments = {segment: Segment(*(get(f"{segment}.{f}") for f, *_ in _SEGMENT_FIELDS)) for segment in ("thigh", "shank")}
     passive = Passive(**{joint: PassiveJoint(tuple(get(f"passive.{joint}.{c}") for c, *_ in _STIFFNESS),
                                              get(f"passive.{joint}.viscosity")) for joint in JOINTS})

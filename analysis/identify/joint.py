@@ -24,8 +24,6 @@ writes them into one and into the integrator's vector (`parameter_values`, `with
 
 from __future__ import annotations
 
-import dataclasses
-
 import numba
 import numpy as np
 
