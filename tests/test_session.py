@@ -17,6 +17,7 @@ import pytest
 from fesloop.analysis.recording import read_session
 from fesloop.nodes.bus import free_ports
 from fesloop.nodes.config import DEFAULT_REALTIME_PRIORITY, load_session
+from fesloop.nodes.node import PORTS, START_ORDER, peers_of
 from fesloop.nodes.scheduling import realtime_permitted
 from fesloop.nodes.offline import run_offline
 from bus_helpers import read_until_ticking
@@ -115,30 +116,51 @@ def test_sigterm_finishes_the_recording_and_prints_the_summary(tmp_path):
     assert 200 < len(ticks) < 1500
 
 
-@pytest.mark.parametrize("text, key", [
-    ("rate_hz = 'fast'", "rate_hz"),
-    ("mode = 'sometimes'", "mode"),
+BAD_CONFIGS = [
+    ("rate_hz = 'fast'", "rate_hz: expected a number in [1, 5000] (Hz), got 'fast'"),
+    ("mode = 'sometimes'", "mode: expected one of 'lockstep', 'realtime', got 'sometimes'"),
     ("duration_s = -1", "duration_s"),
     ("realtime_priority = 100", "realtime_priority"),
-    ("colour = 'blue'", "colour"),
-    ("[plant]\nnoise_deg = -1", "plant.noise_deg"),
-    ("[plant]\nnoise = 1", "plant.noise"),
-    ("[recorder]\nenabled = 'yes'", "recorder.enabled"),
+    ("colour = 'blue'", "colour: expected one of name, rate_hz,"),
+    ("[plant]\nnoise_deg = -1", "plant.noise_deg: expected a number in [0, 20] (deg), got -1"),
+    ("[plant]\nnoise = 1", "plant.noise: expected one of model, max_step_s,"),
+    ("[recorder]\nenabled = 'yes'", "recorder.enabled: expected true or false, got 'yes'"),
     ("[zenoh]\nlisten = 7447", "zenoh.listen"),
+    ("[zenoh]\nconnect = ['7447']", "zenoh.connect[0]: expected a Zenoh endpoint"),
     ("[reference.knee]\ntype = 'zigzag'", "reference.knee.type"),
-    ("[reference.knee]\ntype = 'sine'\nmin_deg = 5\nmax_deg = 40", "frequency_hz"),
-    ("[controller]\ntype = 'no.such.module:Thing'", "no.such.module"),
-])
-def test_bad_config_is_exit_2_naming_the_key(tmp_path, text, key):
+    ("[reference.knee]\ntype = 'sine'\nmin_deg = 5\nmax_deg = 40", "reference.knee.frequency_hz"),
+    ("[controller]\ntype = 'no.such.module:Thing'", "controller.type: expected a module that imports"),
+    ("[controller]\ntype = 'pid'\n[controller.knee]\nkp = -1", "controller.knee.kp: expected a number >= 0"),
+    ("[stimulator]\nwatchdog_ms = 0", "stimulator.watchdog_ms"),
+]
+
+
+@pytest.mark.parametrize("text, key", BAD_CONFIGS)
+def test_bad_config_is_exit_2_naming_the_key(tmp_path, capsys, text, key):
+    """`fesloop run` in-process: one line `<file>: <key>: expected ...`, and nothing started."""
+    from fesloop.cli import main
+
     path = tmp_path / "bad.toml"
-    path.write_text(f'model = "default"\n{text}\n', encoding="utf-8")
+    controller = "" if "[controller]" in text else "[controller]\ntype = 'pid'\n"
+    path.write_text(f'model = "default"\n{text}\n{controller}', encoding="utf-8")
+    code = main(["run", str(path)])
+    out, err = capsys.readouterr()
+    assert code == 2, err
+    assert "Traceback" not in err + out
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and f"{path}: {key}" in lines[0], lines
+    assert not (tmp_path / "recordings").exists()  # nothing started
+
+
+def test_a_bad_config_through_the_console_script_is_exit_2(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text('model = "default"\n[plant]\nnoise = 1\n', encoding="utf-8")
     completed = subprocess.run([sys.executable, "-m", "fesloop.cli", "run", str(path)], capture_output=True,
                                text=True, timeout=120)
     assert completed.returncode == 2, completed.stderr
-    assert "Traceback" not in completed.stderr
-    lines = completed.stderr.strip().splitlines()
-    assert len(lines) == 1 and key in lines[0] and str(path) in lines[0], lines
-    assert not (tmp_path / "recordings").exists()  # nothing started
+    assert completed.stderr.strip() == (f"fesloop run: error: {path}: plant.noise: expected one of model, max_step_s, "
+                                        "initial_hip_deg, initial_knee_deg, noise_deg, quantisation_deg, seed, "
+                                        "stim_timeout_ms, start_timeout_s, got an unknown key (did you mean noise_deg?)")
 
 
 def test_a_node_on_a_taken_port_is_exit_2_naming_the_node_and_the_endpoint(tmp_path):
@@ -167,3 +189,15 @@ def test_launcher_ports_are_distinct_free_and_outside_the_ephemeral_range():
     for port in ports[:20]:
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
             probe.bind(("127.0.0.1", port))
+
+
+def test_whom_a_node_waits_for_follows_from_its_ports_and_the_start_order():
+    # each node reaches, before it says it is alive, the earlier-started nodes that read what it
+    # publishes; the plant (last) closes the ring: it waits for everyone and nobody waits for it
+    assert START_ORDER == ("recorder", "stimulator", "controller", "plant")  # as `fesloop run` starts them
+    assert peers_of("recorder") == ()
+    assert peers_of("stimulator") == ("recorder",)
+    assert peers_of("controller") == ("recorder", "stimulator")
+    assert peers_of("plant") == ("recorder", "stimulator", "controller")
+    assert peers_of("plant", recorder=False) == ("stimulator", "controller")
+    assert PORTS["controller"].topics == ("activation", "reference", "diagnostics", "controller/event")
