@@ -206,6 +206,9 @@ class NodeBus:
     control_topics: tuple[str, ...] = ("joint_state", "activation", "stim", "estop", "reference")
     wait_for: tuple[str, ...] = ()
     wait_timeout_s: float = 60.0
+    # False: the owner calls `declare_alive` itself, once its hardware is ready (a stimulator
+    # that opens its device after the session: the plant must not start before it)
+    alive_on_enter: bool = True
     inbox: "Inbox[Inbound]" = field(default_factory=Inbox)  # not queue.SimpleQueue: see fesloop.nodes.inbox
 
     def __enter__(self) -> "NodeBus":
@@ -261,8 +264,15 @@ class NodeBus:
             self._close()
             raise NodesUnreachable(f"{self.name}: nodes not reachable after {self.wait_timeout_s:g} s: "
                                    f"{', '.join(sorted(missing))}")
-        self._token = self._session.liveliness().declare_token(self.liveliness_key(self.name))
+        self._token = None
+        if self.alive_on_enter:
+            self.declare_alive()
         return self
+
+    def declare_alive(self) -> None:
+        """Declare the liveliness token that tells the others this node is ready (once)."""
+        if self._token is None:
+            self._token = self._session.liveliness().declare_token(self.liveliness_key(self.name))
 
     def _declare_publisher(self, topic: str):
         if topic in self.control_topics:
@@ -273,7 +283,8 @@ class NodeBus:
                                                congestion_control=zenoh.CongestionControl.DROP)
 
     def __exit__(self, *exc) -> None:
-        self._token.undeclare()
+        if self._token is not None:
+            self._token.undeclare()
         self._close()
 
     def _close(self) -> None:

@@ -128,7 +128,7 @@ class LoopNode:
                        subscribes=tuple(t for t in inputs if t != self.answers and t not in self.on_demand),
                        waits_on=self.answers, wake_period_s=self.wake_period_s, serves=self.serves,
                        wait_for=peers_of(self.name, config.recorder.enabled),
-                       wait_timeout_s=config.plant.start_timeout_s)
+                       wait_timeout_s=config.plant.start_timeout_s, alive_on_enter=False)
 
     def activate(self, bus: NodeBus) -> None:
         """The session is open and the peers reached: the loop starts next."""
@@ -170,6 +170,7 @@ def run_node(node_class: type[LoopNode], config: SessionConfig) -> int:
     freeze_startup_heap()
     with node.bus_for(config) as bus:
         node.activate(bus)
+        bus.declare_alive()  # only now: activate may open a device the plant must not start without
         try:
             while not stop.is_set() and node.update():
                 node.publish_diagnostics()
