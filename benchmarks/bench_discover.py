@@ -1,7 +1,7 @@
 """How fast `fesloop discover` is, and what it names, on trials with a hidden effect.
 
-    python benchmarks/bench_discover.py [--truths a,b,...] [--seeds 0,1,2] [--mismatch 0.03]
-                                        [--workers N] [--candidates a,b,...] [--json PATH]
+    python benchmarks/bench_discover.py [--sweep NAME] [--truths a,b,...] [--seeds 0,1,2 | 100-119]
+                                        [--mismatch 0.03] [--workers N] [--candidates a,b,...] [--json PATH]
 
 Data: tests/hidden_legs.py's fit set (8 trials, 230 s at 100 Hz: three whole-leg drops, a
 knee drop, intermittent hamstrings, quadriceps/hamstrings alternation, a quadriceps staircase,
@@ -13,7 +13,17 @@ Prints, per truth and seed: the effects named, the held-out gap (5 trials never 
 discover) of the given and of the resulting model, and the wall time. The baseline measured in
 the same run: one simulation of the whole fit set on one core (the unit a fit is made of);
 each time is printed with its ratio to it. The floor: discover within 120 s on this 2-core
-machine. The end: the confusion matrix, truth (rows) x named (columns).
+machine. The end: the confusion matrix, truth (rows) x named (columns), and how many cases
+named their truth (a truth's first named effect is its candidate; a pair's named set is both;
+"none" names nothing and leaves the model as given, byte for byte in its subject file) with the
+held-out gap at most halved.
+
+--sweep runs a sweep the tests once ran whole (tests/test_discover.py keeps one to three of its
+cases), with its floor:
+    null      no hidden effect, seeds 100-119: at most 1 of 20 names an effect
+    other     the six other functional forms, seed 1: every one named, held-out gap halved
+    mismatch  our six forms with 3 % parameter mismatch, seed 2: every one named, gap halved
+    pairs     two hidden effects at once, seed 3: both named, gap halved
 """
 
 from __future__ import annotations
@@ -34,6 +44,32 @@ sys.path.insert(0, str(REPO / "tests"))
 import hidden_legs  # noqa: E402
 
 FLOOR_S = 120.0
+OURS = "fatigue,fatigue_reserve,stretch_reflex,passive_hysteresis,joint_friction,recruitment_nonlinearity"
+SWEEPS = {  # name: (truths, seeds, mismatch, cases allowed to miss)
+    "null": ("none", "100-119", 0.0, 1),
+    "other": ("fatigue_three_compartment,fatigue_ding,reflex_force_feedback,friction_stribeck,hysteresis_dahl,"
+              "recruitment_threshold_saturation", "1", 0.0, 0),
+    "mismatch": (OURS, "2", 0.03, 0),
+    "pairs": ("fatigue+joint_friction,stretch_reflex+recruitment_nonlinearity", "3", 0.0, 0),
+}
+
+
+def _seeds(text: str) -> list[int]:
+    """'0,1,2' or '100-119' (inclusive) or a mix."""
+    seeds = []
+    for part in text.split(","):
+        low, _, high = part.partition("-")
+        seeds += list(range(int(low), int(high or low) + 1))
+    return seeds
+
+
+def _right(truth: str, named: tuple[str, ...], expected: tuple[str, ...], unchanged: bool,
+           before: float, after: float) -> bool:
+    """The property tests/test_discover.py asserts for this kind of truth."""
+    if expected == ("none",):
+        return not named and unchanged
+    first = set(named) == set(expected) if "+" in truth else named[:1] == expected
+    return first and after <= 0.5 * before
 
 
 def _one_pass_s(trials) -> float:
@@ -54,6 +90,7 @@ def _one_pass_s(trials) -> float:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sweep", choices=sorted(SWEEPS), help="a former test sweep (sets truths, seeds, mismatch)")
     parser.add_argument("--truths", default="fatigue,none")
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--mismatch", type=float, default=0.0)
@@ -61,9 +98,12 @@ def main() -> int:
     parser.add_argument("--candidates", help="comma-separated candidate effects (default: all of CANDIDATES)")
     parser.add_argument("--json")
     args = parser.parse_args()
+    allowed_misses = None
+    if args.sweep:
+        args.truths, args.seeds, args.mismatch, allowed_misses = SWEEPS[args.sweep]
 
     from fesloop.analysis.discover import CANDIDATES, discover, load_trials
-    from fesloop.leg import load_subject
+    from fesloop.leg import dump_subject, load_subject
 
     candidates = tuple(args.candidates.split(",")) if args.candidates else CANDIDATES
     unknown = set(candidates) - set(CANDIDATES)
@@ -72,7 +112,7 @@ def main() -> int:
 
     model = load_subject("default")
     truths = [t for t in args.truths.split(",") if t]
-    seeds = [int(s) for s in args.seeds.split(",")]
+    seeds = _seeds(args.seeds)
     print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; candidates: {', '.join(candidates)}")
     rows, confusion = [], {}
     baseline_s = None
@@ -93,13 +133,16 @@ def main() -> int:
             after = hidden_legs.model_gap_deg(discovery.result, held)
             named = "+".join(discovery.effects) or "none"
             expected = "+".join(hidden_legs.TRUTHS.get(t, t) for t in truth.split("+"))
+            unchanged = dump_subject(discovery.result) == dump_subject(model)
+            right = _right(truth, discovery.effects, tuple(expected.split("+")), unchanged, before, after)
             confusion.setdefault(truth, {}).setdefault(named, 0)
             confusion[truth][named] += 1
             verdict = "PASS" if seconds <= FLOOR_S else "FAIL"
             print(f"{truth:34s} seed {seed}: named {named:40s} (truth {expected}); held-out gap {before:.2f} -> "
-                  f"{after:.2f} deg; {seconds:6.1f} s = {seconds / baseline_s:,.0f}x the baseline; floor "
+                  f"{after:.2f} deg; {'right' if right else 'WRONG'}; {seconds:6.1f} s = {seconds / baseline_s:,.0f}x the baseline; floor "
                   f"{FLOOR_S:.0f} s: {verdict}; load {os.getloadavg()[0]:.2f}", flush=True)
-            rows.append({"truth": truth, "seed": seed, "named": named, "expected": expected, "seconds": seconds,
+            rows.append({"truth": truth, "seed": seed, "named": named, "expected": expected, "right": right,
+                         "model_unchanged": unchanged, "seconds": seconds,
                          "heldout_gap_before_deg": before, "heldout_gap_after_deg": after,
                          "simulations": discovery.simulations})
     columns = sorted({n for counts in confusion.values() for n in counts})
@@ -107,6 +150,10 @@ def main() -> int:
     print(f"{'':34s} " + " ".join(f"{c[:14]:>14s}" for c in columns))
     for truth, counts in confusion.items():
         print(f"{truth:34s} " + " ".join(f"{counts.get(c, 0):14d}" for c in columns))
+    wrong = sum(not r["right"] for r in rows)
+    verdict = "" if allowed_misses is None else (f" (sweep {args.sweep}: at most {allowed_misses} wrong: "
+                                                 f"{'PASS' if wrong <= allowed_misses else 'FAIL'})")
+    print(f"\nright in {len(rows) - wrong}/{len(rows)} cases{verdict}")
     times = np.array([r["seconds"] for r in rows])
     print(f"\ndiscover time: median {np.median(times):.1f} s, max {times.max():.1f} s (floor {FLOOR_S:.0f} s: "
           f"{'PASS' if times.max() <= FLOOR_S else 'FAIL'}); baseline {baseline_s * 1e3:.1f} ms")

@@ -1,7 +1,9 @@
-"""Shared fixtures: the shipped subject, paths, and a helper to run the real CLI."""
+"""Shared fixtures: the shipped subject, paths, and helpers to run the CLI."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import subprocess
 import sys
 from pathlib import Path
@@ -25,6 +27,22 @@ def default_subject():
 
 
 def run_cli(*args, cwd=None, timeout=300) -> subprocess.CompletedProcess:
-    """Run the installed `fesloop` console script as a user would."""
+    """Run the installed `fesloop` console script as a user would, in a process of its own
+    (about 1-2 s of interpreter and import start on this machine: for what needs a process)."""
     return subprocess.run([sys.executable, "-m", "fesloop.cli", *map(str, args)], cwd=cwd, capture_output=True,
                           text=True, timeout=timeout)
+
+
+def cli(*args) -> subprocess.CompletedProcess:
+    """`fesloop ARGS` in this process through `fesloop.cli.main`: its exit status (argparse's
+    `sys.exit(2)` included), stdout and stderr, as run_cli returns them, without a process
+    start. An exception that main lets through (a traceback a user would see) fails the test."""
+    from fesloop.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            status = main([str(a) for a in args])
+        except SystemExit as exit_:
+            status = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 1)
+    return subprocess.CompletedProcess(["fesloop", *map(str, args)], status, out.getvalue(), err.getvalue())

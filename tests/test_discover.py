@@ -4,6 +4,11 @@ The truth legs carry effects written independently of `fesloop.leg.effects`, in 
 in other functional forms; the trials carry 0.5 deg of goniometer noise and no hint of the
 effect. Held-out trials (other poses and stimulation patterns) are never given to discover:
 the gap on them is measured by simulating M and M2.
+
+Each case runs discover once (10-60 s here), so the sweeps over seeds and forms live in
+benchmarks/bench_discover.py (`--sweep null|other|mismatch|pairs`, with the floors these tests
+once held: at most 1 of 20 clean seeds names an effect; every other form, every mismatched form
+and both pairs named with the held-out gap halved); the tests keep representative cases of each.
 """
 
 from __future__ import annotations
@@ -15,12 +20,16 @@ import numpy as np
 import pytest
 
 import hidden_legs
-from conftest import run_cli
+from conftest import cli
+
+pytestmark = pytest.mark.slow
 
 OUR_FORMS = ("fatigue", "fatigue_reserve", "stretch_reflex", "passive_hysteresis", "joint_friction",
              "recruitment_nonlinearity")
-OTHER_FORMS = ("fatigue_three_compartment", "fatigue_ding", "reflex_force_feedback", "friction_stribeck",
-               "hysteresis_dahl", "recruitment_threshold_saturation")
+# one of each kind (a fatigue with other states, a hysteresis of another law); all six: --sweep other
+OTHER_FORMS = ("fatigue_three_compartment", "hysteresis_dahl")
+# a state effect and a reflex under mismatch; all six: --sweep mismatch
+MISMATCHED_FORMS = ("fatigue", "stretch_reflex")
 
 
 def _gap_deg(subject, paths) -> float:
@@ -41,7 +50,7 @@ def _discover(truth, seed, directory: Path, mismatch: float = 0.0):
 
 def _simulate_cli(model: Path, trial: Path, tmp: Path) -> dict:
     summary = tmp / f"{model.stem}-{trial.stem}.json"
-    completed = run_cli("simulate", "--model", model, "--trial", trial, "--json", summary)
+    completed = cli("simulate", "--model", model, "--trial", trial, "--json", summary)
     assert completed.returncode == 0, completed.stderr
     return json.loads(summary.read_text())
 
@@ -62,7 +71,7 @@ def test_discover_names_the_hidden_effect_and_halves_the_held_out_gap(truth, tmp
     fit, heldout = hidden_legs.make_trials(truth, 0, tmp_path / "trials")
     model = repo / "subjects" / "default.toml"
     out, report = tmp_path / "M2.toml", tmp_path / "R.json"
-    completed = run_cli("discover", "--model", model, "--out", out, "--report", report, *fit, timeout=900)
+    completed = cli("discover", "--model", model, "--out", out, "--report", report, *fit)
     assert completed.returncode == 0, completed.stderr + completed.stdout
     data = json.loads(report.read_text())
     assert data["effect"] == truth and data["effects"] == [truth], data["rounds"]
@@ -82,27 +91,24 @@ def test_discover_names_an_effect_of_another_functional_form(truth, tmp_path):
     assert _gap_deg(discovery.result, heldout) <= 0.5 * _gap_deg(discovery.model, heldout)
 
 
-@pytest.mark.parametrize("truth", OUR_FORMS)
+@pytest.mark.parametrize("truth", MISMATCHED_FORMS)
 def test_discover_names_the_effect_despite_a_few_percent_of_parameter_mismatch(truth, tmp_path):
     discovery, heldout = _discover(truth, 2, tmp_path, mismatch=0.03)
     assert discovery.effects[:1] == (truth,), [(r.winner, r.note) for r in discovery.selection.rounds]
     assert _gap_deg(discovery.result, heldout) <= 0.5 * _gap_deg(discovery.model, heldout)
 
 
-def test_no_hidden_effect_gives_none_in_at_least_19_of_20_seeds_and_leaves_the_model_as_it_was(tmp_path, repo):
+def test_no_hidden_effect_gives_none_and_leaves_the_model_as_it_was(tmp_path):
+    """One clean seed (the first of the null sweep: 20 seeds, at most 1 naming an effect, is
+    `bench_discover.py --sweep null`)."""
     from fesloop.leg import dump_subject, load_subject
 
-    answers = []
-    for seed in range(20):
-        discovery, _ = _discover("none", 100 + seed, tmp_path / f"seed{seed}")
-        answers.append(discovery.effects)
-        if not discovery.effects:
-            assert dump_subject(discovery.result) == dump_subject(load_subject("default"))
-    false = [a for a in answers if a]
-    assert len(false) <= 1, answers
+    discovery, _ = _discover("none", 100, tmp_path)
+    assert discovery.effects == (), [(r.winner, r.note) for r in discovery.selection.rounds]
+    assert dump_subject(discovery.result) == dump_subject(load_subject("default"))
 
 
-@pytest.mark.parametrize("pair", [("fatigue", "joint_friction"), ("stretch_reflex", "recruitment_nonlinearity")])
+@pytest.mark.parametrize("pair", [("fatigue", "joint_friction")])  # the other pair: --sweep pairs
 def test_two_hidden_effects_are_both_found(pair, tmp_path):
     discovery, heldout = _discover(pair, 3, tmp_path)
     assert set(discovery.effects) == set(pair), [(r.winner, r.note) for r in discovery.selection.rounds]
@@ -159,8 +165,8 @@ def test_a_fit_differences_at_the_coarse_step_only_where_it_agrees(tmp_path, eff
 def test_the_report_and_figures_show_the_evidence(tmp_path, repo):
     fit, heldout = hidden_legs.make_trials("joint_friction", 5, tmp_path / "trials")
     out, report, figures = tmp_path / "M2.toml", tmp_path / "R.json", tmp_path / "figures"
-    completed = run_cli("discover", "--out", out, "--report", report, "--figures", figures,
-                        "--holdout", *heldout[:2], "--", *fit, timeout=900)
+    completed = cli("discover", "--out", out, "--report", report, "--figures", figures,
+                    "--holdout", *heldout[:2], "--", *fit)
     assert completed.returncode == 0, completed.stderr + completed.stdout
     data = json.loads(report.read_text())
     for key in ("effect", "effects", "gap_before_deg", "gap_after_deg", "candidates", "trials"):

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from conftest import cli, run_cli
 from session_configs import write_config
 
 
@@ -29,6 +29,7 @@ def fatigued_session(tmp_path_factory):
     return truth, Path(json.loads(summary.read_text())["recording"])
 
 
+@pytest.mark.bus
 def test_a_session_becomes_a_trial_that_reproduces_its_recording(fatigued_session):
     """Simulating the truth leg under the stimulation the session delivered gives back the
     recorded joint states (lockstep: the same one-tick hold), and the nominal leg does not."""
@@ -45,12 +46,13 @@ def test_a_session_becomes_a_trial_that_reproduces_its_recording(fatigued_sessio
     assert np.max(np.abs(nominal.knee_angle - trial.knee_angle)) > 1e-3
 
 
+@pytest.mark.bus
 def test_discover_takes_sessions_and_csv_trials_together(fatigued_session, tmp_path, repo):
     _, recording = fatigued_session
     report = tmp_path / "R.json"
-    completed = run_cli("discover", "--model", repo / "subjects" / "default.toml", "--out", tmp_path / "M2.toml",
-                        "--report", report, "--candidates", "fatigue", "--no-refit", "--quiet",
-                        recording, repo / "trials" / "example_alternation.csv", timeout=600)
+    completed = cli("discover", "--model", repo / "subjects" / "default.toml", "--out", tmp_path / "M2.toml",
+                    "--report", report, "--candidates", "fatigue", "--no-refit", "--quiet",
+                    recording, repo / "trials" / "example_alternation.csv")
     assert completed.returncode == 0, completed.stderr + completed.stdout
     data = json.loads(report.read_text())
     names = {t["name"]: t for t in data["trials"]}
@@ -78,7 +80,7 @@ def test_bad_input_is_exit_2_with_one_line_naming_it(options, expected, tmp_path
         if flag in options:
             del defaults[flag]
     args = ["discover", *[x for pair in defaults.items() for x in pair], *options, tmp_path / "a.csv", tmp_path / "b.csv"]
-    completed = run_cli(*args)
+    completed = cli(*args)
     assert completed.returncode == 2, completed.stdout + completed.stderr
     assert "Traceback" not in completed.stderr
     assert expected in completed.stderr.strip().splitlines()[-1]
@@ -86,6 +88,7 @@ def test_bad_input_is_exit_2_with_one_line_naming_it(options, expected, tmp_path
 
 
 def test_one_trial_is_not_enough(tmp_path, repo):
+    """Through the console script in a process of its own: exit status 2 as a shell sees it."""
     completed = run_cli("discover", "--out", tmp_path / "M2.toml", "--report", tmp_path / "R.json",
                         repo / "trials" / "example_alternation.csv")
     assert completed.returncode == 2

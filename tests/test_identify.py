@@ -13,20 +13,19 @@ The one-joint pendulum (Eq. 5 reduced with the other joint locked) is checked ag
 project's two-joint integrator, `leg.simulate`, with the other joint held by the external torque
 that inverse dynamics says holds it.
 
-Bad files go through the real CLI: exit status 2, one line on stderr naming the file and column.
+Bad files go through the CLI (`fesloop.cli.main`, in this process): exit status 2, one line on
+stderr naming the file and column.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import tomllib
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
 
-from conftest import REPO, run_cli
+from conftest import REPO, cli
 
 from fesloop.analysis.identify import joint as J
 from fesloop.analysis.identify.drop import fit_drop, fit_second_order, second_order_response
@@ -325,7 +324,7 @@ def _flatten(table, prefix=""):
 
 @pytest.fixture(scope="module")
 def good_runs(tmp_path_factory, subject):
-    """Good data for each experiment through the real CLI: {name: (result, out toml, json, png)}."""
+    """Good data for each experiment through the CLI: {name: (result, out toml, json, png)}."""
     folder = tmp_path_factory.mktemp("fit_good")
     _, angle, torque, velocity = pull_data(subject, "knee", seed=41)
     pull = write_csv(folder / "pull.csv", angle=angle, torque=torque, velocity=velocity)
@@ -342,9 +341,7 @@ def good_runs(tmp_path_factory, subject):
         out, report, figure = folder / f"{name}.toml", folder / f"{name}.json", folder / f"{name}.png"
         runs[name] = ([*arguments, "--model", DEFAULT, "--out", out, "--json", report, "--plot", figure],
                       out, report, figure)
-    with ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool:
-        futures = {name: pool.submit(run_cli, "fit", *job[0]) for name, job in runs.items()}
-        return {name: (futures[name].result(), *runs[name][1:]) for name in runs}
+    return {name: (cli("fit", *job[0]), *job[1:]) for name, job in runs.items()}
 
 
 EXPECTED_CHANGES = {"pull": {"passive.knee.stiffness"},
@@ -435,9 +432,7 @@ def bad_outcomes(tmp_path_factory, subject):
         else:
             write_csv(path, **columns)
         jobs[name] = (path, [arguments[0], path, *arguments[1:], "--out", folder / f"{name}.toml"])
-    with ThreadPoolExecutor(max_workers=2 * (os.cpu_count() or 1)) as pool:
-        futures = {name: pool.submit(run_cli, "fit", *job[1]) for name, job in jobs.items()}
-        return {name: (jobs[name][0], futures[name].result(), cases[name][2]) for name in jobs}
+    return {name: (path, cli("fit", *arguments), cases[name][2]) for name, (path, arguments) in jobs.items()}
 
 
 BAD_CASES = ("pull-missing-torque", "pull-unknown-column", "pull-too-few-rows", "pull-flat-angle", "pull-degrees",
@@ -459,9 +454,9 @@ def test_bad_data_exits_2_with_one_line(bad_outcomes, case):
 
 
 def test_bad_options_exit_2():
-    result = run_cli("fit", "pull", "x.csv", "--joint", "ankle")
+    result = cli("fit", "pull", "x.csv", "--joint", "ankle")
     assert result.returncode == 2 and "--joint" in result.stderr
-    result = run_cli("fit", "isokinetic", "x.csv", "--muscle", "quadriceps")
+    result = cli("fit", "isokinetic", "x.csv", "--muscle", "quadriceps")
     assert result.returncode == 2 and "--muscle" in result.stderr
-    result = run_cli("fit", "pull", REPO / "missing.csv", "--joint", "knee")
+    result = cli("fit", "pull", REPO / "missing.csv", "--joint", "knee")
     assert result.returncode == 2 and "missing.csv" in result.stderr and "not found" in result.stderr
