@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import math
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +12,7 @@ import pytest
 from matplotlib.colors import to_rgb
 from PIL import Image
 
+from conftest import cli
 from fesloop.analysis.animation import (FOOT_FRACTION, GHOST_COLOUR, LEG_COLOUR, Animator, frame_times,
                                         pose_points)
 from fesloop.analysis.report import load_source
@@ -23,11 +22,6 @@ from fesloop.msgs.codec import encode
 from fesloop.msgs.types import Joint, JointReference, JointState, Reference
 from fesloop.nodes.config import RecorderSettings
 from fesloop.nodes.recording import SessionWriter
-
-
-def _cli(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "fesloop.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout)
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +89,7 @@ def _frame(path: Path, index: int) -> np.ndarray:
 def test_the_gif_shows_the_leg_where_the_data_says(tmp_path, subject):
     trial = _write_trial(tmp_path / "bend.csv", 0.0, 90.0)  # knee 0 -> 90 deg in 1 s, thigh hanging
     out = tmp_path / "bend.gif"
-    completed = _cli("animate", trial, "--out", out, "--fps", 10)
+    completed = cli("animate", trial, "--out", out, "--fps", 10)
     assert completed.returncode == 0, completed.stderr
     with Image.open(out) as image:
         assert image.n_frames == 11  # 0.0, 0.1, ..., 1.0 s
@@ -166,7 +160,7 @@ def test_a_recording_is_drawn_with_its_attached_subject_and_reference_ghost(tmp_
                 knee=JointReference(angle=0.0, velocity=0.0, acceleration=0.0))), stamp + 2)
         path = writer.path
     out = tmp_path / "tall.gif"
-    completed = _cli("animate", path, "--out", out, "--fps", 20, "--start", 0.5, "--end", 1.25)
+    completed = cli("animate", path, "--out", out, "--fps", 20, "--start", 0.5, "--end", 1.25)
     assert completed.returncode == 0, completed.stderr
     assert "subject/tall.toml" in completed.stdout
     with Image.open(out) as image:
@@ -193,7 +187,7 @@ def test_a_recording_is_drawn_with_its_attached_subject_and_reference_ghost(tmp_
 def test_mp4_needs_ffmpeg(tmp_path):
     trial = _write_trial(tmp_path / "t.csv", 0.0, 10.0, duration=0.2)
     out = tmp_path / "t.mp4"
-    completed = _cli("animate", trial, "--out", out)
+    completed = cli("animate", trial, "--out", out)
     if shutil.which("ffmpeg"):
         assert completed.returncode == 0 and out.stat().st_size > 0, completed.stderr
     else:
@@ -215,7 +209,7 @@ def test_bad_input_is_exit_2_naming_it(tmp_path, name, content, args, expected):
         _write_trial(path, 0.0, 10.0)
     elif content is not None:
         path.write_bytes(content)
-    completed = _cli("animate", path, "--out", tmp_path / "x.gif", *args, timeout=120)
+    completed = cli("animate", path, "--out", tmp_path / "x.gif", *args)
     assert completed.returncode == 2, completed.stderr
     lines = completed.stderr.strip().splitlines()
     assert len(lines) == 1 and expected in lines[0] and "Traceback" not in completed.stderr, lines
@@ -226,5 +220,5 @@ def test_bad_input_is_exit_2_naming_it(tmp_path, name, content, args, expected):
 
 def test_out_must_be_gif_or_mp4(tmp_path):
     trial = _write_trial(tmp_path / "t.csv", 0.0, 10.0, duration=0.2)
-    completed = _cli("animate", trial, "--out", tmp_path / "t.avi")
+    completed = cli("animate", trial, "--out", tmp_path / "t.avi")
     assert completed.returncode == 2 and "t.avi" in completed.stderr and ".gif" in completed.stderr

@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,12 +19,8 @@ from fesloop.msgs.codec import encode
 from fesloop.msgs.types import ControllerSwap, Joint, JointState, StimulatorStatus
 from fesloop.nodes.config import RecorderSettings
 from fesloop.nodes.recording import SessionWriter
+from conftest import cli, run_cli
 from session_configs import write_config
-
-
-def _cli(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "fesloop.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout)
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +28,7 @@ def session(tmp_path_factory):
     directory = tmp_path_factory.mktemp("report")
     config = write_config(directory, "reported", mode="lockstep", duration_s=2.0)
     summary_path = directory / "summary.json"
-    completed = _cli("run", config, "--json", summary_path, timeout=240)
+    completed = run_cli("run", config, "--json", summary_path, timeout=240)
     assert completed.returncode == 0, completed.stderr + completed.stdout
     return config, Path(json.loads(summary_path.read_text())["recording"])
 
@@ -53,10 +47,11 @@ def _close(a, b, rel=1e-9, abs_=1e-9):
     return a is not None and b is not None and math.isclose(a, b, rel_tol=rel, abs_tol=abs_)
 
 
+@pytest.mark.bus
 def test_report_numbers_match_an_independent_computation(session, tmp_path):
     config, recording = session
     out = tmp_path / "out"
-    completed = _cli("report", recording, "--out", out)
+    completed = cli("report", recording, "--out", out)
     assert completed.returncode == 0, completed.stderr
     assert "tracking RMS" in completed.stdout and str(out / "report.json") in completed.stdout
     report = json.loads((out / "report.json").read_text())
@@ -123,19 +118,21 @@ def test_report_numbers_match_an_independent_computation(session, tmp_path):
             assert image.format == "PNG" and image.size[0] > 300, name
 
 
+@pytest.mark.bus
 def test_default_out_dir_is_beside_the_file(session, tmp_path):
     _, recording = session
     copy = tmp_path / "copied.mcap"
     copy.write_bytes(recording.read_bytes())
-    completed = _cli("report", copy)
+    completed = cli("report", copy)
     assert completed.returncode == 0, completed.stderr
     assert (tmp_path / "copied-report" / "report.json").is_file()
     assert (tmp_path / "copied-report" / "angles.png").is_file()
 
 
+@pytest.mark.bus
 def test_reevaluating_the_session_s_own_controller_gives_its_recorded_activations(session, tmp_path):
     config, recording = session
-    completed = _cli("report", recording, "--out", tmp_path / "same", "--controller", config)
+    completed = cli("report", recording, "--out", tmp_path / "same", "--controller", config)
     assert completed.returncode == 0, completed.stderr
     same = json.loads((tmp_path / "same" / "report.json").read_text())["reevaluation"]
     assert same["samples"] == 201 and same["controller"] == "pid"
@@ -146,7 +143,7 @@ def test_reevaluating_the_session_s_own_controller_gives_its_recorded_activation
     stiffer = tmp_path / "stiffer.toml"
     stiffer.write_text(config.read_text().replace('type = "pid"', 'type = "pid"\n[controller.knee]\nkp = 6.0\n'
                                                   'ki = 0.0\nkd = 0.0'), encoding="utf-8")
-    completed = _cli("report", recording, "--out", tmp_path / "other", "--controller", stiffer)
+    completed = cli("report", recording, "--out", tmp_path / "other", "--controller", stiffer)
     assert completed.returncode == 0, completed.stderr
     other = json.loads((tmp_path / "other" / "report.json").read_text())["reevaluation"]
     assert max(other["rms_difference"][m] for m in ("knee_flexor", "knee_extensor")) > 0.01, other
@@ -162,7 +159,7 @@ def test_a_csv_trial_has_no_tracking_section_and_its_stimulation_counted(tmp_pat
         handle.write("time,hip_angle,knee_angle,u_hip_flexor,u_knee_extensor\n")
         for i, t in enumerate(time):
             handle.write(f"{t},0.0,{knee[i]},{levels['u_hip_flexor'][i]},{levels['u_knee_extensor'][i]}\n")
-    completed = _cli("report", path, "--out", tmp_path / "out")
+    completed = cli("report", path, "--out", tmp_path / "out")
     assert completed.returncode == 0, completed.stderr
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert "tracking" not in report and report["kind"] == "csv" and report["samples"] == 301
@@ -199,7 +196,7 @@ def test_controller_swaps_and_stimulator_faults_are_events_on_the_time_axis(tmp_
                     counters={})), stamp + 3000)
                 status += 1
         path = writer.path
-    completed = _cli("report", path, "--out", tmp_path / "out")
+    completed = cli("report", path, "--out", tmp_path / "out")
     assert completed.returncode == 0, completed.stderr
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     events = report["events"]
@@ -220,13 +217,14 @@ def test_bad_files_are_exit_2_naming_the_file(tmp_path, name, content, expected)
     path = tmp_path / name
     if content is not None:
         path.write_bytes(content)
-    completed = _cli("report", path, "--out", tmp_path / "out", timeout=120)
+    completed = cli("report", path, "--out", tmp_path / "out")
     assert completed.returncode == 2, completed.stderr
     lines = completed.stderr.strip().splitlines()
     assert len(lines) == 1 and str(path) in lines[0] and expected in lines[0], lines
     assert "Traceback" not in completed.stderr
 
 
+@pytest.mark.bus
 def test_the_foxglove_layout_plots_fields_that_the_recording_has(session, repo):
     """recordings/foxglove-layout.json: every message path names a recorded topic (as in the
     MCAP: "leg/joint_state", no leading slash) and a field its messages have; the panel tree
