@@ -53,6 +53,7 @@ def stop_while_waiting(process, *, stopped_s: float = 0.3, exit_timeout_s: float
         return None
 
 
+@pytest.mark.bus
 @pytest.mark.parametrize("round_", range(3))
 def test_the_stimulator_stops_on_sigterm_even_in_the_middle_of_a_wait(tmp_path, round_):
     config = write_config(tmp_path, "stop", mode="lockstep", recorder=False)
@@ -69,6 +70,7 @@ def test_the_stimulator_stops_on_sigterm_even_in_the_middle_of_a_wait(tmp_path, 
     assert delivered and all(getattr(delivered[-1], m).level == 0.0 for m in MUSCLES)  # zero on the way out
 
 
+@pytest.mark.bus
 def test_the_controller_stops_on_sigterm_even_in_the_middle_of_a_wait(tmp_path):
     config = write_config(tmp_path, "stop", mode="lockstep", recorder=False)
     with open_peer() as peer, stimulator_and_controller(config, peer) as (stimulator, controller):

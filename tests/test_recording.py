@@ -288,6 +288,7 @@ def _wait_alive(session: zenoh.Session, key: str, timeout_s: float, child: subpr
     raise AssertionError(f"{key} never appeared")
 
 
+@pytest.mark.bus
 @pytest.mark.parametrize("stop_signal, count", [(signal.SIGTERM, 2000), (signal.SIGINT, 200)])
 def test_recorder_process_records_every_sample_exactly_once(tmp_path, stop_signal, count):
     port = free_port()

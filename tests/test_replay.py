@@ -23,6 +23,8 @@ from bus_helpers import Peer, stop_node
 from fesloop.nodes.bus import free_port
 from session_configs import write_config
 
+pytestmark = pytest.mark.bus
+
 # Generous bounds: other test suites may share the 2 CPUs. Measured idle: the replayer's own
 # send-time error p99 80-320 us; recorded intervals vs the original p99 330-460 us. With the
 # CPUs saturated by other processes the replayer's p99 reached 4.3 ms.

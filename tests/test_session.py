@@ -31,6 +31,7 @@ def run_session(config, tmp_path, timeout=180, prefix=()):
     return json.loads(summary_path.read_text()), completed
 
 
+@pytest.mark.bus
 def test_lockstep_session_equals_the_offline_loop(tmp_path):
     config = write_config(tmp_path, "lockstep", mode="lockstep", duration_s=5.0)
     summary, completed = run_session(config, tmp_path)
@@ -52,6 +53,7 @@ def test_lockstep_session_equals_the_offline_loop(tmp_path):
     assert all(d["counters"]["realtime_priority"] == expected for d in diagnostics)
 
 
+@pytest.mark.bus
 def test_a_session_without_the_recorder_still_prints_its_summary(tmp_path):
     config = write_config(tmp_path, "unrecorded", mode="lockstep", duration_s=1.0, recorder=False)
     summary, completed = run_session(config, tmp_path)
@@ -62,6 +64,7 @@ def test_a_session_without_the_recorder_still_prints_its_summary(tmp_path):
     assert not (tmp_path / "recordings").exists()
 
 
+@pytest.mark.bus
 def test_without_the_privilege_the_loop_runs_normally_and_says_so(tmp_path):
     # Where this process may use SCHED_FIFO (root), the session runs without CAP_SYS_NICE
     # (util-linux setpriv), as an ordinary user's would; elsewhere it is refused anyway.
@@ -77,6 +80,7 @@ def test_without_the_privilege_the_loop_runs_normally_and_says_so(tmp_path):
     assert summary["realtime_priority"] == 0 and summary["ticks"] == 101 and summary["missed"] == 0
 
 
+@pytest.mark.bus
 def test_realtime_session_records_every_tick_once_in_order(tmp_path):
     config = write_config(tmp_path, "realtime", mode="realtime", rate_hz=100, duration_s=5.0)
     summary, _ = run_session(config, tmp_path)
@@ -94,6 +98,7 @@ def test_realtime_session_records_every_tick_once_in_order(tmp_path):
     assert summary["latency_us"]["p50"] is not None and summary["latency_us"]["p50"] > 0
 
 
+@pytest.mark.bus
 def test_sigterm_finishes_the_recording_and_prints_the_summary(tmp_path):
     config = write_config(tmp_path, "stopped", mode="realtime", duration_s=60.0)
     process = subprocess.Popen([sys.executable, "-m", "fesloop.cli", "run", str(config)], stdout=subprocess.PIPE,
@@ -141,6 +146,7 @@ def test_bad_config_is_exit_2_naming_the_key(tmp_path, text, key):
     assert not (tmp_path / "recordings").exists()  # nothing started
 
 
+@pytest.mark.bus
 def test_a_node_on_a_taken_port_is_exit_2_naming_the_node_and_the_endpoint(tmp_path):
     config = write_config(tmp_path, "taken")
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as holder:

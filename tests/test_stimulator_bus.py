@@ -17,6 +17,8 @@ from fesloop.msgs.types import StimulatorStatus, Stimulation
 from bus_helpers import activation_payload, open_peer, start_node, stimulator_and_controller, stop_node
 from session_configs import write_config
 
+pytestmark = pytest.mark.bus
+
 MUSCLES = ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor")
 LIMITS = {"max_level": 0.6, "max_pulse_width_us": 300.0, "max_current_ma": 50.0, "max_rise_per_tick": 0.1}
 STIMULATOR = f"""watchdog_ms = 100

@@ -9,10 +9,13 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from fesloop.analysis.recording import read_session
 from bus_helpers import read_until_ticking
 from session_configs import write_config
+
+pytestmark = pytest.mark.bus
 
 MUSCLES = ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor")
 

@@ -16,7 +16,7 @@ import control
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from conftest import cli
 from session_configs import write_config
 
 from fesloop.analysis import tuning
@@ -254,7 +254,7 @@ def test_linear_step_agrees_with_the_nonlinear_small_step(work, tuned):
 
 def test_cli_prints_the_table_and_writes_json_and_figures(work, knee_sine, tuned):
     out, figures = work / "tune.json", work / "figures"
-    run = run_cli("tune", knee_sine, "--joint", "knee", "--json", out, "--plot", figures)
+    run = cli("tune", knee_sine, "--joint", "knee", "--json", out, "--plot", figures)
     assert run.returncode == 0, run.stderr
     assert "proposed" in run.stdout and "configured" in run.stdout and "GM dB" in run.stdout
     data = json.loads(out.read_text(encoding="utf-8"))
@@ -267,7 +267,7 @@ def test_cli_prints_the_table_and_writes_json_and_figures(work, knee_sine, tuned
                 "bandwidth_hz", "rise_time_s", "overshoot_pct", "stable"} <= set(knee[side]["metrics"])
     assert {"inertia", "stiffness", "damping", "gain", "muscle", "delay"} <= set(knee["plant"])
     assert data["operating_point_deg"]["knee"] == pytest.approx(22.5, abs=1e-6)
-    # deterministic: the subprocess found what the in-process run found
+    # deterministic: the command found what tuning.tune found
     proposed = tuned.joints["knee"].proposed
     assert knee["proposed"]["gains"] == {"kp": proposed.kp, "ki": proposed.ki, "kd": proposed.kd}
     assert knee["configured"]["metrics"]["phase_margin_deg"] == pytest.approx(
