@@ -66,19 +66,39 @@ def _pooled_gap_cli(model: Path, trials, tmp: Path) -> float:
     return float(np.sqrt(squares / count))
 
 
+EVIDENCE = "joint_friction"  # the run whose report and figures test_the_report_and_figures_show_the_evidence reads
+
+
+@pytest.fixture(scope="module")
+def cli_discovery(tmp_path_factory):
+    """`fesloop discover` (default model, two held-out trials; figures for EVIDENCE) on one of
+    our forms at seed 0, run once per form and read by every test that asks for it:
+    truth -> (completed, fit paths, held-out paths, M2 path, report dict, figures folder)."""
+    runs = {}
+
+    def run(truth):
+        if truth not in runs:
+            directory = tmp_path_factory.mktemp(truth)
+            fit, heldout = hidden_legs.make_trials(truth, 0, directory / "trials")
+            out, report, figures = directory / "M2.toml", directory / "R.json", directory / "figures"
+            drawn = ["--figures", figures] if truth == EVIDENCE else []
+            completed = cli("discover", "--out", out, "--report", report, *drawn, "--holdout", *heldout[:2],
+                            "--", *fit)
+            assert completed.returncode == 0, completed.stderr + completed.stdout
+            runs[truth] = (completed, fit, heldout, out, json.loads(report.read_text()), figures)
+        return runs[truth]
+    return run
+
+
 @pytest.mark.parametrize("truth", OUR_FORMS)
-def test_discover_names_the_hidden_effect_and_halves_the_held_out_gap(truth, tmp_path, repo):
-    fit, heldout = hidden_legs.make_trials(truth, 0, tmp_path / "trials")
-    model = repo / "subjects" / "default.toml"
-    out, report = tmp_path / "M2.toml", tmp_path / "R.json"
-    completed = cli("discover", "--model", model, "--out", out, "--report", report, *fit)
-    assert completed.returncode == 0, completed.stderr + completed.stdout
-    data = json.loads(report.read_text())
+def test_discover_names_the_hidden_effect_and_halves_the_held_out_gap(truth, cli_discovery, tmp_path, repo):
+    _, _, heldout, out, data, _ = cli_discovery(truth)
     assert data["effect"] == truth and data["effects"] == [truth], data["rounds"]
     assert data["gap_after_deg"] < 0.5 * data["gap_before_deg"]
     names = {c["name"] for c in data["candidates"] if c["round"] == 1}
     assert names == set(OUR_FORMS)
     assert f"[effects.{truth}]" in out.read_text()
+    model = repo / "subjects" / "default.toml"
     before, after = _pooled_gap_cli(model, heldout, tmp_path), _pooled_gap_cli(out, heldout, tmp_path)
     assert after <= 0.5 * before, (before, after)
 
@@ -162,18 +182,13 @@ def test_a_fit_differences_at_the_coarse_step_only_where_it_agrees(tmp_path, eff
         assert error.max() == 0.0, dict(zip(space.names, error))
 
 
-def test_the_report_and_figures_show_the_evidence(tmp_path, repo):
-    fit, heldout = hidden_legs.make_trials("joint_friction", 5, tmp_path / "trials")
-    out, report, figures = tmp_path / "M2.toml", tmp_path / "R.json", tmp_path / "figures"
-    completed = cli("discover", "--out", out, "--report", report, "--figures", figures,
-                    "--holdout", *heldout[:2], "--", *fit)
-    assert completed.returncode == 0, completed.stderr + completed.stdout
-    data = json.loads(report.read_text())
+def test_the_report_and_figures_show_the_evidence(cli_discovery):
+    completed, _, _, _, data, figures = cli_discovery(EVIDENCE)
     for key in ("effect", "effects", "gap_before_deg", "gap_after_deg", "candidates", "trials"):
         assert key in data
-    winner = next(c for c in data["candidates"] if c["round"] == 1 and c["name"] == "joint_friction")
+    winner = next(c for c in data["candidates"] if c["round"] == 1 and c["name"] == EVIDENCE)
     assert winner["passes"] and winner["score"] < min(c["score"] for c in data["candidates"]
-                                                       if c["round"] == 1 and c["name"] != "joint_friction")
+                                                       if c["round"] == 1 and c["name"] != EVIDENCE)
     assert winner["params"]["knee_torque"]["ci95"][0] > 0.0
     held = [t for t in data["trials"] if t["heldout"]]
     assert len(held) == 2 and all(t["gap_after_leave_one_out_deg"] is None for t in held)
