@@ -21,6 +21,7 @@ held-out gap at most halved.
 --sweep runs a sweep the tests once ran whole (tests/test_discover.py keeps one to three of its
 cases), with its floor:
     null      no hidden effect, seeds 100-119: at most 1 of 20 names an effect
+    ours      our six forms, seed 0 (the tests run all six, through the CLI): every one named, gap halved
     other     the six other functional forms, seed 1: every one named, held-out gap halved
     mismatch  our six forms with 3 % parameter mismatch, seed 2: every one named, gap halved
     pairs     two hidden effects at once, seed 3: both named, gap halved
@@ -47,6 +48,7 @@ FLOOR_S = 120.0
 OURS = "fatigue,fatigue_reserve,stretch_reflex,passive_hysteresis,joint_friction,recruitment_nonlinearity"
 SWEEPS = {  # name: (truths, seeds, mismatch, cases allowed to miss)
     "null": ("none", "100-119", 0.0, 1),
+    "ours": (OURS, "0", 0.0, 0),
     "other": ("fatigue_three_compartment,fatigue_ding,reflex_force_feedback,friction_stribeck,hysteresis_dahl,"
               "recruitment_threshold_saturation", "1", 0.0, 0),
     "mismatch": (OURS, "2", 0.03, 0),
