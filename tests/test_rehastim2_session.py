@@ -24,6 +24,8 @@ from fesloop.msgs.types import StimulatorStatus
 from fesloop.leg.layout import MUSCLES
 from fesloop.nodes.stimulation import StimulatorCore, parse_stimulator_config
 
+pytestmark = pytest.mark.bus
+
 CHANNELS = """
 [stimulator.channels.hip_flexor]
 device_channel = 2
