@@ -3,12 +3,13 @@
 Data (CSV, header row, any order):
   angle     rad, the joint's flexion angle (knee: 0 = extended; hip: thigh from the vertical)
   torque    N m, the torque the examiner applied in the joint's FLEXION direction to hold the
-            joint during the slow pull (for the knee that is -M_S,ext of ``MODEL.md``)
+            joint during the slow pull (for the knee that is -M_S,ext of ``docs/MODEL.md``)
   velocity  rad/s, flexion velocity (optional; when given, K * velocity is subtracted with the
             viscosity K from `viscosity` or the model, e.g. from a drop test)
 
-The pull is quasi-static (5-10 s through the range, ``MODEL.md`` Section III), so the inertial
-torque J theta'' is neglected and the joint's balance (`fesloop.analysis.identify.joint`) is
+The pull is quasi-static (5-10 s through the range, the paper's Section III; ``docs/MODEL.md``),
+so the inertial torque J theta'' is neglected and the joint's balance
+(`fesloop.analysis.identify.joint`) is
 
     torque = G(theta) + tau_p(theta, theta'),   G: gravity's torque resisting flexion,
 
@@ -32,10 +33,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from fesloop.analysis.identify import joint as joint_model
-from fesloop.analysis.identify.data import read_columns, require_radians, require_rows, require_span
+from fesloop.analysis.identify.data import require_radians, require_rows, require_span
 from fesloop.analysis.identify.estimate import Estimate, fit_least_squares
 from fesloop.errors import UserError
-from fesloop.leg.parameters import Subject, parameter_vector
+from fesloop.leg.csvfile import read_columns
+from fesloop.leg.parameters import Subject
 
 __all__ = ["PullFit", "read_pull", "elastic_torque", "fit_pull", "MIN_ROWS", "MIN_SPAN"]
 
@@ -66,7 +68,7 @@ class PullFit:
 
 def read_pull(path) -> dict[str, np.ndarray]:
     """The pull-test CSV's columns: angle, torque and optionally velocity."""
-    columns = read_columns(path, ("angle", "torque"), ("velocity",), what="pull test")
+    columns = dict(read_columns(path, ("angle", "torque"), ("velocity",), what="pull test"))
     require_rows(path, columns["angle"].size, MIN_ROWS, "to fit Eq. 7's six coefficients")
     require_radians(path, "angle", columns["angle"])
     require_span(path, "angle", columns["angle"], MIN_SPAN, "rad", "(pull the joint slowly through its range)")
@@ -132,17 +134,13 @@ def fit_pull(subject: Subject, joint: str, angle, torque, velocity=None, *, othe
     if not np.all(np.isfinite(elastic)):
         raise UserError(f"{source}: column 'torque' is not finite after subtracting gravity")
     starts = [_start(angle, elastic), np.array(subject.passive.joint(joint).stiffness, dtype=float)]
-    lower = [0.0, 0.0, 0.0, -np.inf, -np.inf, -np.inf]
-    upper = [np.inf, np.inf, np.inf, 0.0, np.inf, np.inf]
-    units = tuple(joint_model.UNITS[n] for n in NAMES)
+    # c1, c2, c3 >= 0 and c4 <= 0: the bounds of the model's conventions
+    space = joint_model.space(joint, NAMES)
     # Eq. 7 itself comes from fesloop.leg.equations (through the joint module), at zero velocity
-    p = parameter_vector(subject)
-    index = [joint_model.parameter_index(joint, n) for n in NAMES]
+    pack = space.packer(subject)
 
     def residual(c):
-        q = p.copy()
-        q[index] = c
-        return joint_model.passive_torques(q, joint, angle) - elastic
+        return joint_model.passive_torques(pack(c)[0], joint, angle) - elastic
 
     best = None
     for start in starts:
@@ -151,8 +149,8 @@ def fit_pull(subject: Subject, joint: str, angle, torque, velocity=None, *, othe
         start[3] = min(start[3], -1e-3)
         start[0] = max(start[0], 1e-6)
         start[2] = max(start[2], 1e-6)
-        estimate = fit_least_squares(residual, start, NAMES, units,
-                                     lower=lower, upper=upper, jac=lambda c: _jacobian(c, angle),
+        estimate = fit_least_squares(residual, start, NAMES, space.units,
+                                     lower=space.lower, upper=space.upper, jac=lambda c: _jacobian(c, angle),
                                      residual_unit="N m", max_nfev=200 * len(NAMES))
         if best is None or estimate.rms < best.rms:
             best = estimate
