@@ -117,14 +117,14 @@ def allocate(hip_net: float, knee_net: float, co_contraction: float = 0.0, outpu
     flexor = floor (floor = `co_contraction`). Each level is clipped to [0, output_limit].
     A non-finite net gives zero on both muscles of that joint.
     """
-    out = np.zeros(N_MUSCLES)
-    for index, u in ((0, hip_net), (2, knee_net)):
-        u = float(u)
-        if not math.isfinite(u):
-            continue
-        out[index] = max(u, 0.0) + co_contraction
-        out[index + 1] = max(-u, 0.0) + co_contraction
-    return np.clip(out, 0.0, output_limit)
+    levels = []  # in floats, one array at the end: numpy on four numbers costs more than the sums
+    for u in (float(hip_net), float(knee_net)):
+        if math.isfinite(u):
+            levels += (min(max(max(u, 0.0) + co_contraction, 0.0), output_limit),
+                       min(max(max(-u, 0.0) + co_contraction, 0.0), output_limit))
+        else:
+            levels += (0.0, 0.0)
+    return np.array(levels)
 
 
 def net_activation(levels) -> tuple[float, float]:

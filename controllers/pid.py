@@ -89,6 +89,10 @@ class PIDConfig(Table, frozen=True):
         check_level_limits(self)
 
 
+_TERM_NAMES = ("active", *(f"{joint}_{term}" for joint in ("hip", "knee") for term in ("error", "p", "i", "d", "u")))
+"""The keys of `PIDController.terms`, in their order."""
+
+
 class JointPID:
     """One joint: `pid(reference, measurement, dt)` -> net activation in [-limit, limit].
 
@@ -137,7 +141,9 @@ class JointPID:
         else:
             i = self.i + g.ki * e * dt
         u = g.bias + p + i + d
-        if not all(map(math.isfinite, (e, p, i, d, u))):   # absurd input: commit nothing, signal NaN
+        # absurd input: commit nothing, signal NaN. u is the sum of every term (e's through p =
+        # kp e, or kp e is NaN), and a sum with a term that is not finite is not finite either
+        if not math.isfinite(u):
             self._last, self._rate = None, 0.0
             return math.nan
         self._last, self._rate, self._seed = x, rate, None
@@ -209,11 +215,11 @@ class PIDController:
         return dict(self._terms)
 
     def _collect(self, active: bool) -> dict[str, float]:
-        out = {"active": 1.0 if active else 0.0}
-        for joint, pid in (("hip", self.hip), ("knee", self.knee)):
-            values = (pid.error, pid.p, pid.i, pid.d, pid.output) if active else (0.0,) * 5
-            out.update({f"{joint}_{k}": float(v) for k, v in zip(("error", "p", "i", "d", "u"), values)})
-        return out
+        if not active:
+            return dict.fromkeys(_TERM_NAMES, 0.0)
+        hip, knee = self.hip, self.knee   # every term a float already (`JointPID` computes in floats)
+        return dict(zip(_TERM_NAMES, (1.0, hip.error, hip.p, hip.i, hip.d, hip.output,
+                                      knee.error, knee.p, knee.i, knee.d, knee.output)))
 
     def __repr__(self) -> str:
         return (f"PIDController(hip={self.hip_gains}, knee={self.knee_gains}, derivative_filter_s="

@@ -33,6 +33,8 @@ knee driven into its steep extension stiffness by 0.8-1.0 quadriceps stimulation
 24 trials; 3.3 ms steps reached 1.7e-5 rad, 5 ms 5.6e-5). benchmarks/bench_leg.py prints the
 error, tests/test_integration.py checks 1e-4 rad."""
 
+_HISTORY_ROWS = 64  # inputs a LegSimulator's buffers hold before it moves them (a delay of 30 ms keeps 4)
+
 
 def state_names(subject: Subject) -> tuple[str, ...]:
     names = ["hip_angle", "knee_angle", "hip_velocity", "knee_velocity"]
@@ -157,9 +159,14 @@ class LegSimulator:
             raise ValueError(f"LegSimulator: state has {self._x.size} entries, the subject needs "
                              f"{layout.STATE_BASE + self._effects.n_states}")
         self.time = float(state.time)
-        self._history_times: list[float] = []
-        self._history_levels: list[np.ndarray] = []
-        self._history_torques: list[np.ndarray] = []
+        # The inputs still held (the integrator's input_times, input_levels, input_torques) are
+        # rows first..end of these buffers, written in place: views of them go to `integrate`,
+        # where building three arrays from lists a tick cost more than the integration.
+        self._history_times = np.empty(_HISTORY_ROWS)
+        self._history_levels = np.empty((_HISTORY_ROWS, layout.N_MUSCLES))
+        self._history_torques = np.empty((_HISTORY_ROWS, 2))
+        self._first = self._end = 0
+        self._output_time = np.empty(1)
 
     @property
     def state(self) -> LegState:
@@ -173,15 +180,22 @@ class LegSimulator:
         """Hold `levels` and `torques` from now for `duration` s; returns the new state."""
         if not duration > 0.0:
             raise ValueError(f"LegSimulator.advance: duration must be > 0 s, got {duration!r}")
-        self._history_times.append(self.time)
-        self._history_levels.append(np.asarray(levels, dtype=float).reshape(layout.N_MUSCLES))
-        self._history_torques.append(np.asarray(torques, dtype=float).reshape(2))
+        levels = np.asarray(levels, dtype=float).reshape(layout.N_MUSCLES)
+        torques = np.asarray(torques, dtype=float).reshape(2)
+        if self._end == self._history_times.size:
+            self._make_room()
+        row = self._end
+        self._history_times[row] = self.time
+        self._history_levels[row] = levels
+        self._history_torques[row] = torques
+        self._end = row + 1
         self._forget_old_inputs()
         end = self.time + float(duration)
+        self._output_time[0] = end
+        held = slice(self._first, self._end)
         out = integrate(self._p, self._effects.codes, self._effects.par_offsets, self._effects.state_offsets,
-                        self._effects.params, self._x, self.time, np.array([end]),
-                        np.array(self._history_times), np.array(self._history_levels),
-                        np.array(self._history_torques), self._max_step)
+                        self._effects.params, self._x, self.time, self._output_time, self._history_times[held],
+                        self._history_levels[held], self._history_torques[held], self._max_step)
         self._x = out[0]
         self.time = end
         return self.state
@@ -190,12 +204,22 @@ class LegSimulator:
         # Keep the newest input that started before (now - longest delay): it is still the one
         # a delayed muscle sees; everything older can no longer reach any muscle.
         horizon = self.time - self._max_delay
-        keep_from = 0
-        for index in range(len(self._history_times) - 1, -1, -1):
-            if self._history_times[index] <= horizon:
-                keep_from = index
+        times = self._history_times
+        for index in range(self._end - 1, self._first, -1):
+            if times[index] <= horizon:
+                self._first = index
                 break
-        if keep_from:
-            del self._history_times[:keep_from]
-            del self._history_levels[:keep_from]
-            del self._history_torques[:keep_from]
+
+    def _make_room(self) -> None:
+        """Move the inputs still held to the front of the buffers (new ones twice as large if
+        they fill more than half)."""
+        first, end = self._first, self._end
+        rows = self._history_times.size
+        if 2 * (end - first) > rows:
+            rows *= 2
+        for name in ("_history_times", "_history_levels", "_history_torques"):
+            old = getattr(self, name)
+            buffer = np.empty((rows, *old.shape[1:]))
+            buffer[:end - first] = old[first:end]
+            setattr(self, name, buffer)
+        self._first, self._end = 0, end - first

@@ -34,12 +34,13 @@ class LegState:
     @classmethod
     def from_vector(cls, x: np.ndarray, time: float = 0.0) -> "LegState":
         x = np.asarray(x, dtype=float)
+        head = x[:layout.X_ACTIVATION].tolist()  # the joints' four, as floats in one call
         return cls(
             time=time,
-            hip_angle=float(x[layout.X_HIP_ANGLE]),
-            knee_angle=float(x[layout.X_KNEE_ANGLE]),
-            hip_velocity=float(x[layout.X_HIP_VELOCITY]),
-            knee_velocity=float(x[layout.X_KNEE_VELOCITY]),
+            hip_angle=head[layout.X_HIP_ANGLE],
+            knee_angle=head[layout.X_KNEE_ANGLE],
+            hip_velocity=head[layout.X_HIP_VELOCITY],
+            knee_velocity=head[layout.X_KNEE_VELOCITY],
             activation=x[layout.X_ACTIVATION:layout.X_ACTIVATION + layout.N_MUSCLES].copy(),
             activation_rate=x[layout.X_ACTIVATION_RATE:layout.X_ACTIVATION_RATE + layout.N_MUSCLES].copy(),
             effect_states=x[layout.STATE_BASE:].copy(),

@@ -71,7 +71,10 @@ class PlantStep:
 
 
 def _finite_terms(terms: dict) -> dict[str, float]:
-    return {str(k): float(v) for k, v in terms.items() if isinstance(v, (int, float)) and abs(float(v)) < 1e300}
+    """The entries a message can carry: real numbers within +-1e300, as floats, keyed by str
+    (a controller's own terms are that already: nothing is converted then)."""
+    return {k if type(k) is str else str(k): v if type(v) is float else float(v)
+            for k, v in terms.items() if isinstance(v, (int, float)) and -1e300 < v < 1e300}
 
 
 class ControllerStep:
@@ -107,9 +110,10 @@ class ControllerStep:
         sample = JointSample(state.hip.angle, state.knee.angle, state.hip.velocity, state.knee.velocity)
         levels = self.controller.update(t, sample, reference, self.period_s)
         self.last_tick, self.last_levels = state.tick, np.asarray(levels, dtype=float)
+        hip_flexor, hip_extensor, knee_flexor, knee_extensor = self.last_levels.tolist()  # MUSCLES order
         activation = Activation(seq=0, stamp_ns=0, tick=state.tick, controller=self.controller.name,
-                                internals=_finite_terms(self.controller.terms()),
-                                **{muscle: float(level) for muscle, level in zip(MUSCLES, levels)})
+                                hip_flexor=hip_flexor, hip_extensor=hip_extensor, knee_flexor=knee_flexor,
+                                knee_extensor=knee_extensor, internals=_finite_terms(self.controller.terms()))
         reference_message = Reference(
             seq=0, stamp_ns=0, tick=state.tick,
             hip=JointReference(angle=reference.hip_angle, velocity=reference.hip_velocity,
@@ -197,16 +201,18 @@ class StimulatorStep:
 
     def status(self, force: bool = False) -> StimulatorStatus | None:
         """The status, if it changed since the last one returned (or `force`), else None."""
-        status = self.core.status()
-        snapshot = (status.state, tuple(status.faults))
+        snapshot = (self.core.state, self.core.faults)
         if not force and snapshot == self._last_status:
             return None
         self._last_status = snapshot
+        status = self.core.status()
         return StimulatorStatus(seq=0, stamp_ns=0, state=status.state, faults=tuple(status.faults),
                                 counters=dict(status.counters))
 
     def _stimulation(self, delivered) -> Stimulation:
-        channels = {muscle: Channel(level=float(c.level), pulse_width_us=float(c.pulse_width_us),
-                                    current_ma=float(c.current_ma), frequency_hz=float(c.frequency_hz))
-                    for muscle, c in zip(MUSCLES, delivered.channels)}
-        return Stimulation(seq=0, stamp_ns=0, tick=self.last_tick, limited=bool(delivered.limited), **channels)
+        hip_flexor, hip_extensor, knee_flexor, knee_extensor = (  # MUSCLES order
+            Channel(level=float(c.level), pulse_width_us=float(c.pulse_width_us), current_ma=float(c.current_ma),
+                    frequency_hz=float(c.frequency_hz)) for c in delivered.channels)
+        return Stimulation(seq=0, stamp_ns=0, tick=self.last_tick, limited=bool(delivered.limited),
+                           hip_flexor=hip_flexor, hip_extensor=hip_extensor, knee_flexor=knee_flexor,
+                           knee_extensor=knee_extensor)

@@ -194,6 +194,7 @@ class Stimulation:
         return out
 
 
+_OFF = ChannelStimulation()
 ZERO = Stimulation()
 """No pulses on any channel."""
 BLOCKED = Stimulation(limited=True)
@@ -242,6 +243,7 @@ class StimulatorCore:
         """
         parsed = StimulatorConfig() if config is None else parse_stimulator_config(config)
         self.config = parsed
+        self._channels = tuple(parsed.channels)  # MUSCLES order, for the loop
         self._output = ZERO
         self._last_valid_s = None
         if self._state not in ("stopped", "fault"):
@@ -277,8 +279,13 @@ class StimulatorCore:
         self._faults.clear()
         self._last_valid_s = None
 
+    @property
+    def faults(self) -> tuple[str, ...]:
+        """The active faults, oldest first."""
+        return tuple(self._faults)
+
     def status(self) -> StimulatorStatus:
-        return StimulatorStatus(self._state, tuple(self._faults), dict(self.counters))
+        return StimulatorStatus(self._state, self.faults, dict(self.counters))
 
     # --- the loop -------------------------------------------------------------------------
     def apply(self, activation_levels, now_s: float) -> Stimulation:
@@ -323,22 +330,21 @@ class StimulatorCore:
 
     # --- internals ------------------------------------------------------------------------
     def _limit(self, levels: tuple[float, ...]) -> Stimulation:
-        previous = self._output.channels
+        """`levels` (floats, `_valid_levels`) within the channels' limits, rise limit included."""
         limited = False
         out = []
-        for channel, asked, before in zip(self.config.channels, levels, previous):
-            level = min(float(asked), channel.max_level, before.level + channel.max_rise_per_tick)
-            level = max(level, 0.0)
+        for channel, asked, before in zip(self._channels, levels, self._output.channels):
+            level = max(min(asked, channel.max_level, before.level + channel.max_rise_per_tick), 0.0)
             limited |= level < asked - _LIMIT_TOLERANCE
             if level <= 0.0:
-                out.append(ChannelStimulation())
+                out.append(_OFF)
                 continue
             width = channel.pulse_width_us(level)
             limited |= width > channel.max_pulse_width_us + _LIMIT_TOLERANCE
             limited |= channel.current_ma > channel.max_current_ma + _LIMIT_TOLERANCE
             out.append(ChannelStimulation(level, min(width, channel.max_pulse_width_us),
                                           min(channel.current_ma, channel.max_current_ma), channel.frequency_hz))
-        return Stimulation(tuple(out), bool(limited))
+        return Stimulation(tuple(out), limited)
 
     def _fail(self, error: Exception) -> Stimulation:
         self._output = ZERO
