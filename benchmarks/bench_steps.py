@@ -21,6 +21,15 @@ Each step is fed the inputs of the closed loop recorded beforehand (`run_offline
 it computes exactly what it computes in a session. The cases run interleaved, block after
 block of --ticks calls, so a busy machine slows them all alike; a figure is the median over
 --repeats blocks of this process's CPU time (time.process_time_ns) per call, in us.
+
+Measured here (2 shared cores at load 5-6, interleaved with main's code in the same minutes;
+us per call, before -> after the float hot paths of this commit's series): a whole tick minus
+the bus 126.5 -> 95.2 (82x -> 74x the baseline of 1.5 / 1.3 us); ControllerStep pid 29.1 ->
+17.7, feedforward 48.1 -> 45.3, pid+feedforward 74.4 -> 61.2; StimulatorStep 16.1 -> 11.4;
+PlantStep 17.2 -> 16.0 (of which the compiled integration about 3); the codec unchanged
+(encode + decode of a tick's four messages about 19, Outlet's own work beyond encode about
+0.5 a message). bench_loop.py's nodes spend 650-900 us of CPU a lockstep tick: the steps and
+the codec are about an eighth of it; the rest is the runtime and Zenoh around each hop.
 """
 
 from __future__ import annotations

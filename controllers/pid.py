@@ -141,8 +141,8 @@ class JointPID:
         else:
             i = self.i + g.ki * e * dt
         u = g.bias + p + i + d
-        # absurd input: commit nothing, signal NaN. u is the sum of every term (e's through p =
-        # kp e, or kp e is NaN), and a sum with a term that is not finite is not finite either
+        # absurd input: commit nothing, signal NaN. u sums p, i and d, and a sum with a term that is
+        # not finite is not finite; e is in p = kp e (inf, or NaN when kp = 0, if e is not finite)
         if not math.isfinite(u):
             self._last, self._rate = None, 0.0
             return math.nan
