@@ -6,7 +6,7 @@ Calling convention (every controller in this package, and any a user plugs in):
 
 - ``t`` s, the time stamp of the measured state; ``dt`` s, the control period, given
   explicitly (a controller never reads a clock, so tests never sleep).
-- ``state``: `JointSample`, the measured angles (rad, flexion positive, ``MODEL.md``) and
+- ``state``: `JointSample`, the measured angles (rad, flexion positive, ``docs/MODEL.md``) and
   velocities (rad/s).
 - ``reference``: `ReferenceSample`, the desired angles, velocities and accelerations
   (rad, rad/s, rad/s^2). NaN anywhere means "nothing to track yet".

@@ -1,6 +1,6 @@
 """Model-based feedforward: the stimulation that makes the subject model follow the reference.
 
-Calling convention: `fesloop.controllers.base`; the model and its signs: ``MODEL.md``. From the
+Calling convention: `fesloop.controllers.base`; the model and its signs: ``docs/MODEL.md``. From the
 reference (angle rad, velocity rad/s, acceleration rad/s^2 of each joint) the controller inverts
 the paper's model, Eq. 5 back to Eq. 2, with the subject's parameters (`parameter_vector`):
 

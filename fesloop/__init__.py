@@ -2,7 +2,7 @@
 
 The folders at the top of the repository install as sub-packages of this one:
 ``fesloop.leg`` (the model), ``fesloop.controllers``, ``fesloop.msgs``, ``fesloop.nodes``,
-``fesloop.analysis``. Conventions (axes, signs, SI units) are those of ``MODEL.md``: angles in
+``fesloop.analysis``. Conventions (axes, signs, SI units) are those of ``docs/MODEL.md``: angles in
 rad with flexion positive, torques in N m, time in s.
 """
 

@@ -1,6 +1,6 @@
 """The message types of the fesloop topics: one definition each (DESIGN.md, "Topics").
 
-Conventions (``MODEL.md``): angles in rad with flexion positive (hip: thigh from the downward
+Conventions (``docs/MODEL.md``): angles in rad with flexion positive (hip: thigh from the downward
 vertical; knee: shank relative to the thigh, 0 = full extension), angular velocities rad/s,
 activations and stimulation levels in [0, 1], muscles in the order hip_flexor, hip_extensor,
 knee_flexor, knee_extensor (`fesloop.leg.layout.MUSCLES`).

@@ -154,12 +154,6 @@ class SessionConfig:
     controller_spec: object = None       # fesloop.controllers.registry.ControllerSpec (None: not checked)
     subjects: dict = None                # {subject file: Subject}, loaded once (None: not loaded)
 
-    def peers_of(self, node: str) -> tuple[str, ...]:
-        """The nodes `node` publishes to and must reach before it declares itself alive."""
-        recorder = ("recorder",) if self.recorder.enabled else ()
-        return {"recorder": (), "stimulator": recorder, "controller": recorder + ("stimulator",),
-                "plant": recorder + ("stimulator", "controller")}.get(node, recorder)
-
     @property
     def period_s(self) -> float:
         return 1.0 / self.rate_hz

@@ -24,9 +24,7 @@ from fesloop.nodes.node import LoopNode, run_node
 from fesloop.nodes.stats import period_stats
 from fesloop.nodes.steps import ControllerStep
 
-__all__ = ["run_controller", "ControllerNode", "ControllerHost"]
-
-ControllerHost = ControllerStep  # the name tests/test_feedforward.py knows the step by
+__all__ = ["run_controller", "ControllerNode"]
 
 
 class ControllerNode(LoopNode):

@@ -138,7 +138,7 @@ class ControllerStep:
             wanted = str(table.get("type", "?"))
             from fesloop.controllers.registry import build_controller as build
 
-            controller = build(table, subject=self.config.controller_subject(), source="swap request [controller]")
+            controller = build(table, subject=self.config.controller_subject(), source="swap request")
             attach_trajectory(controller, self.reference)
             controller.seed_from(self.last_levels.copy())
         except UserError as error:

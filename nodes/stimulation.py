@@ -5,7 +5,7 @@ activation it receives and calls `tick` once per tick; it publishes what `apply`
 ``leg/stim`` and `status()` on ``leg/stimulator/status``.
 
 One channel per muscle, in ``MUSCLES`` order (hip_flexor, hip_extensor, knee_flexor,
-knee_extensor). Units: level in [0, 1] (the normalised evoked activity u of ``MODEL.md``),
+knee_extensor). Units: level in [0, 1] (the normalised evoked activity u of ``docs/MODEL.md``),
 pulse width in us, current in mA, frequency in Hz, time in s (``now_s``), watchdog in ms.
 
 Lifecycle (ros2_control style)::
@@ -73,7 +73,7 @@ from fesloop.leg.layout import MUSCLES
 from fesloop.schema import Table, integer, invalid, number, parse
 
 __all__ = ["CHANNELS", "STATES", "RECRUITMENTS", "ZERO", "BLOCKED", "ChannelConfig", "StimulatorConfig",
-           "ChannelStimulation", "Stimulation", "StimulatorStatus", "StimulatorCore", "parse_stimulator_config"]
+           "ChannelStimulation", "CoreOutput", "CoreStatus", "StimulatorCore", "parse_stimulator_config"]
 
 CHANNELS = MUSCLES
 STATES = ("idle", "armed", "stimulating", "stopped", "fault")
@@ -186,7 +186,7 @@ class ChannelStimulation:
 
 
 @dataclass(frozen=True, slots=True)
-class Stimulation:
+class CoreOutput:
     """The delivered stimulation, per channel in MUSCLES order; `limited` if a limit clipped."""
 
     channels: tuple[ChannelStimulation, ...] = (ChannelStimulation(),) * 4
@@ -205,14 +205,14 @@ class Stimulation:
 
 
 _OFF = ChannelStimulation()
-ZERO = Stimulation()
+ZERO = CoreOutput()
 """No pulses on any channel."""
-BLOCKED = Stimulation(limited=True)
+BLOCKED = CoreOutput(limited=True)
 """No pulses because the state (idle, stopped, fault) blocked a valid, non-zero command."""
 
 
 @dataclass(frozen=True)
-class StimulatorStatus:
+class CoreStatus:
     """state (one of STATES), faults (active ones), counters (cumulative)."""
 
     state: str
@@ -241,7 +241,7 @@ class StimulatorCore:
         return self._state
 
     @property
-    def output(self) -> Stimulation:
+    def output(self) -> CoreOutput:
         """The last delivered stimulation."""
         return self._output
 
@@ -265,14 +265,14 @@ class StimulatorCore:
             self._state = "armed"
         return self._state in ("armed", "stimulating")
 
-    def disarm(self) -> Stimulation:
+    def disarm(self) -> CoreOutput:
         """armed/stimulating -> idle with zero output (ros2 deactivate)."""
         if self._state in ("armed", "stimulating"):
             self._state = "idle"
         self._output = ZERO
         return ZERO
 
-    def estop(self, reason: str = "") -> Stimulation:
+    def estop(self, reason: str = "") -> CoreOutput:
         """Latch zero output (state "stopped") until `reset`."""
         self._output = ZERO
         self._state = "stopped"
@@ -282,7 +282,7 @@ class StimulatorCore:
             self._faults.append(text)
         return ZERO
 
-    def fault(self, reason: str) -> Stimulation:
+    def fault(self, reason: str) -> CoreOutput:
         """Latch zero output (state "fault") with `reason` until `reset`: the device failed."""
         self._output = ZERO
         self._state = "fault"
@@ -301,11 +301,11 @@ class StimulatorCore:
         """The active faults, oldest first."""
         return tuple(self._faults)
 
-    def status(self) -> StimulatorStatus:
-        return StimulatorStatus(self._state, self.faults, dict(self.counters))
+    def status(self) -> CoreStatus:
+        return CoreStatus(self._state, self.faults, dict(self.counters))
 
     # --- the loop -------------------------------------------------------------------------
-    def apply(self, activation_levels, now_s: float) -> Stimulation:
+    def apply(self, activation_levels, now_s: float) -> CoreOutput:
         """Deliver `activation_levels` (4 levels in [0, 1], MUSCLES order) at time `now_s` (s)."""
         try:
             levels = _valid_levels(activation_levels)
@@ -330,7 +330,7 @@ class StimulatorCore:
         except Exception as error:  # noqa: BLE001 - the core must fail to zero, whatever happened
             return self._fail(error)
 
-    def tick(self, now_s: float) -> Stimulation:
+    def tick(self, now_s: float) -> CoreOutput:
         """Run the watchdog at time `now_s` (s); returns the output to deliver now."""
         try:
             if not _finite_number(now_s):
@@ -346,7 +346,7 @@ class StimulatorCore:
             return self._fail(error)
 
     # --- internals ------------------------------------------------------------------------
-    def _limit(self, levels: tuple[float, ...]) -> Stimulation:
+    def _limit(self, levels: tuple[float, ...]) -> CoreOutput:
         """`levels` (floats, `_valid_levels`) within the channels' limits, rise limit included."""
         limited = False
         out = []
@@ -361,9 +361,9 @@ class StimulatorCore:
             limited |= channel.current_ma > channel.max_current_ma + _LIMIT_TOLERANCE
             out.append(ChannelStimulation(level, min(width, channel.max_pulse_width_us),
                                           min(channel.current_ma, channel.max_current_ma), channel.frequency_hz))
-        return Stimulation(tuple(out), limited)
+        return CoreOutput(tuple(out), limited)
 
-    def _fail(self, error: Exception) -> Stimulation:
+    def _fail(self, error: Exception) -> CoreOutput:
         self._output = ZERO
         self._state = "fault"
         self._set_fault(f"internal: {type(error).__name__}: {error}")

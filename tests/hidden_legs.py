@@ -20,7 +20,7 @@ drops, another alternation, a hamstring staircase, mixed bursts on all four musc
 goniometer noise and writes plain trial CSVs whose names and columns say nothing of the truth.
 `python tests/hidden_legs.py` prints every truth's noise-free RMS gap to the nominal model.
 
-Conventions: ``MODEL.md`` (rad, rad/s, N m, s; flexion positive; muscles in the order
+Conventions: ``docs/MODEL.md`` (rad, rad/s, N m, s; flexion positive; muscles in the order
 hip_flexor, hip_extensor, knee_flexor, knee_extensor). Every stimulation trial starts from the
 nominal subject's hanging rest pose; drops start at rest from their poses.
 """

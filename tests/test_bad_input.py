@@ -4,7 +4,7 @@ Every mistake must end the command with exit status 2 and exactly one line on st
 traceback, naming the file and the key, column or row. Each bad file differs from a good one
 (checked to simulate fine, below) by the one mistake under test.
 
-Where the code disagreed with MODEL.md, MODEL.md won: Eq. 4 caps g at b2 and has g = 1 when
+Where the code disagreed with docs/MODEL.md, docs/MODEL.md won: Eq. 4 caps g at b2 and has g = 1 when
 isometric, which holds only for b2 >= 1, so a subject file with b2 < 1 is now rejected (it
 used to be accepted and silently scaled the isometric torque of Eq. 3 by b2). A segment with
 com = 0 and inertia = 0 makes Eq. 5's mass matrix singular and is rejected too.
@@ -126,7 +126,7 @@ SUBJECT_CASES = {
                               ["muscles.hip_flexor.torque_angle"]),
     "torque-velocity-too-short": (_set("muscles.hip_flexor.torque_velocity", [-0.3]),
                                   ["muscles.hip_flexor.torque_velocity"]),
-    # Eq. 4: g is capped at b2 and g = 1 when isometric, so b2 < 1 contradicts MODEL.md
+    # Eq. 4: g is capped at b2 and g = 1 when isometric, so b2 < 1 contradicts docs/MODEL.md
     "b2-below-one": (_set("muscles.knee_extensor.torque_velocity", [0.3, 0.8]),
                      ["muscles.knee_extensor.torque_velocity[1]"]),
     "empty-name": (_set("name", ""), ["name"]),

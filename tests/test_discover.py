@@ -6,7 +6,7 @@ effect. Held-out trials (other poses and stimulation patterns) are never given t
 the gap on them is measured by simulating M and M2.
 
 Each case runs discover once (10-60 s here), so the sweeps over seeds and forms live in
-benchmarks/bench_discover.py (`--sweep null|other|mismatch|pairs`, with the floors these tests
+benchmarks/bench_discover.py (`--sweep ours|null|other|mismatch|pairs`, with the floors these tests
 once held: at most 1 of 20 clean seeds names an effect; every other form, every mismatched form
 and both pairs named with the held-out gap halved); the tests keep representative cases of each.
 """
@@ -24,12 +24,16 @@ from conftest import cli
 
 pytestmark = pytest.mark.slow
 
+# the catalogue: every one is a candidate of the first round
 OUR_FORMS = ("fatigue", "fatigue_reserve", "stretch_reflex", "passive_hysteresis", "joint_friction",
              "recruitment_nonlinearity")
-# one of each kind (a fatigue with other states, a hysteresis of another law); all six: --sweep other
-OTHER_FORMS = ("fatigue_three_compartment", "hysteresis_dahl")
-# a state effect and a reflex under mismatch; all six: --sweep mismatch
-MISMATCHED_FORMS = ("fatigue", "stretch_reflex")
+# named through the CLI: a fatigue (a state of its own), a hysteresis (a memory of the path) and
+# a friction (a velocity term); all six: --sweep ours
+NAMED_THROUGH_CLI = ("fatigue", "passive_hysteresis", "joint_friction")
+# a fatigue with other states than ours; all six other forms: --sweep other
+OTHER_FORMS = ("fatigue_three_compartment",)
+# a reflex (delayed, velocity-driven) under mismatch; all six: --sweep mismatch
+MISMATCHED_FORMS = ("stretch_reflex",)
 
 
 def _gap_deg(subject, paths) -> float:
@@ -90,7 +94,7 @@ def cli_discovery(tmp_path_factory):
     return run
 
 
-@pytest.mark.parametrize("truth", OUR_FORMS)
+@pytest.mark.parametrize("truth", NAMED_THROUGH_CLI)
 def test_discover_names_the_hidden_effect_and_halves_the_held_out_gap(truth, cli_discovery, tmp_path, repo):
     _, _, heldout, out, data, _ = cli_discovery(truth)
     assert data["effect"] == truth and data["effects"] == [truth], data["rounds"]

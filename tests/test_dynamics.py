@@ -1,8 +1,8 @@
-"""The simulated leg against physics and MODEL.md, never against numbers it produced itself.
+"""The simulated leg against physics and docs/MODEL.md, never against numbers it produced itself.
 
 Energy conservation (gravity only), the two small-oscillation eigenfrequencies of the linearised
 Eq. 5, the signs of Eq. 6 (each muscle and each external torque moves its joint the right way),
-the whole model against MODEL.md typed again in numpy (`model_md`) and integrated by DOP853,
+the whole model against docs/MODEL.md typed again in numpy (`model_md`) and integrated by DOP853,
 and the effects (joint friction, fatigue) switched on from a subject file.
 """
 
@@ -183,10 +183,10 @@ def test_positive_external_torques_flex_the_hip_and_extend_the_knee(default_subj
     assert change[1] > 0.0
 
 
-# --- the whole model against MODEL.md typed again ---------------------------------------------
+# --- the whole model against docs/MODEL.md typed again ---------------------------------------------
 
 def _independent_simulation(s, trial, rtol=1e-11, atol=1e-13):
-    """MODEL.md Eq. 1-7 (`model_md`, numpy) integrated by DOP853 piecewise between every
+    """docs/MODEL.md Eq. 1-7 (`model_md`, numpy) integrated by DOP853 piecewise between every
     instant at which a held input or a delayed level switches."""
     delays = np.array([getattr(s.muscles, m).delay for m in model_md.MUSCLES])
     times = trial.time

@@ -1,4 +1,4 @@
-"""The compiled equations (`fesloop.leg.equations`, Eq. 1-5 and 7) against MODEL.md.
+"""The compiled equations (`fesloop.leg.equations`, Eq. 1-5 and 7) against docs/MODEL.md.
 
 Eq. 3 and Eq. 4 at and around their breakpoints, Eq. 1 as their product, Eq. 7 term by term,
 Eq. 5 against the same equations typed again in numpy (`model_md`), inverse dynamics against

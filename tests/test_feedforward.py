@@ -22,7 +22,7 @@ from fesloop.errors import UserError
 from fesloop.leg.equations import accelerations, muscle_torque, passive_torque
 from fesloop.leg.parameters import parameter_vector
 from fesloop.nodes.config import load_session
-from fesloop.nodes.controller_host import ControllerHost
+from fesloop.nodes.steps import ControllerStep
 from fesloop.nodes.offline import run_offline
 from session_configs import REPO, SUBJECT
 
@@ -370,7 +370,7 @@ def test_the_shipped_configs_load_and_track(repo, name, controller):
 
 def test_the_controller_host_and_run_offline_hand_over_the_trajectory(repo):
     config = load_session(repo / "configs" / "feedforward.toml")
-    host = ControllerHost(config)
+    host = ControllerStep(config)
     assert host.controller._trajectory is host.reference
     assert attach_trajectory(build_controller({"type": "pid"}), host.reference) is False
 

@@ -10,13 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fesloop.errors import UserError
-from fesloop.nodes.stimulation import (CHANNELS, ChannelConfig, ChannelStimulation, Stimulation, StimulatorConfig,
+from fesloop.nodes.stimulation import (CHANNELS, ChannelConfig, ChannelStimulation, CoreOutput, StimulatorConfig,
                                        StimulatorCore, parse_stimulator_config)
 
 VALID = [0.2, 0.0, 0.5, 1.0]
 
 
-def is_zero(out: Stimulation) -> bool:
+def is_zero(out: CoreOutput) -> bool:
     return all(c == ChannelStimulation() for c in out.channels)
 
 
@@ -78,8 +78,8 @@ def channel_tables(draw):
     }
 
 
-def check_within_limits(out: Stimulation, before: Stimulation, config: StimulatorConfig) -> None:
-    assert isinstance(out, Stimulation) and len(out.channels) == 4
+def check_within_limits(out: CoreOutput, before: CoreOutput, config: StimulatorConfig) -> None:
+    assert isinstance(out, CoreOutput) and len(out.channels) == 4
     for channel, now, previous in zip(config.channels, out.channels, before.channels):
         values = (now.level, now.pulse_width_us, now.current_ma, now.frequency_hz)
         assert all(isinstance(v, float) and math.isfinite(v) and v >= 0.0 for v in values)
@@ -118,7 +118,7 @@ def test_whatever_arrives_what_leaves_is_within_limits(channels, watchdog_ms, op
         check_within_limits(out, previous, config)
         assert out == core.output
         if name == "apply" and core.counters["rejected"] > rejected_before:
-            assert out == Stimulation()              # malformed input: zero, never "hold last"
+            assert out == CoreOutput()              # malformed input: zero, never "hold last"
         latched = (latched or name == "estop") and name != "reset"
         if latched or core.state not in ("armed", "stimulating"):
             assert is_zero(out)                      # stopped, fault, idle: nothing leaves
@@ -143,7 +143,7 @@ def test_malformed_input_is_counted_and_gives_zero_not_hold_last(bad):
     ramp_up(core, VALID)
     assert core.output.levels.tolist() == VALID
     out = core.apply(bad, 0.5)
-    assert out == Stimulation() and core.output == Stimulation()
+    assert out == CoreOutput() and core.output == CoreOutput()
     status = core.status()
     assert status.counters["rejected"] == 1 and "rejected_input" in status.faults
     # the next valid input rises again from zero, within the rise limit
@@ -153,7 +153,7 @@ def test_malformed_input_is_counted_and_gives_zero_not_hold_last(bad):
 
 def test_a_bad_clock_is_rejected_too():
     core = armed()
-    assert core.apply(VALID, math.nan) == Stimulation()
+    assert core.apply(VALID, math.nan) == CoreOutput()
     assert core.counters["rejected"] == 1
 
 
@@ -182,7 +182,7 @@ def test_watchdog_zeroes_the_output_within_watchdog_plus_one_tick(watchdog_ms, p
     while True:
         now = last_valid + k * period
         out = core.tick(now)
-        if out == Stimulation():
+        if out == CoreOutput():
             break
         assert now - last_valid < watchdog_ms * 1e-3       # it never trips early
         assert out.levels.tolist() == VALID                 # until then, the last valid output holds
@@ -190,7 +190,7 @@ def test_watchdog_zeroes_the_output_within_watchdog_plus_one_tick(watchdog_ms, p
     assert now - last_valid <= watchdog_ms * 1e-3 + period + 1e-9
     status = core.status()
     assert status.state == "armed" and "watchdog" in status.faults and status.counters["watchdog_trips"] == 1
-    assert core.tick(now + period) == Stimulation() and core.counters["watchdog_trips"] == 1
+    assert core.tick(now + period) == CoreOutput() and core.counters["watchdog_trips"] == 1
     # a valid activation resumes, from zero at the rise limit, and clears the fault
     assert core.apply(VALID, now + period).levels.tolist() == pytest.approx([0.1, 0.0, 0.1, 0.1])
     assert core.state == "stimulating" and "watchdog" not in core.status().faults
@@ -208,7 +208,7 @@ def test_rejected_inputs_do_not_feed_the_watchdog():
 def test_an_armed_stimulator_that_never_received_anything_does_not_trip():
     core = armed({"watchdog_ms": 10.0})
     for k in range(100):
-        assert core.tick(k * 0.01) == Stimulation()
+        assert core.tick(k * 0.01) == CoreOutput()
     assert core.counters["watchdog_trips"] == 0 and core.state == "armed"
 
 
@@ -216,7 +216,7 @@ def test_an_armed_stimulator_that_never_received_anything_does_not_trip():
 def test_estop_latches_until_reset_and_reset_needs_arm_again():
     core = armed()
     ramp_up(core, VALID)
-    assert core.estop("operator pressed the button") == Stimulation()
+    assert core.estop("operator pressed the button") == CoreOutput()
     status = core.status()
     assert status.state == "stopped" and status.counters["estops"] == 1
     assert "estop: operator pressed the button" in status.faults
@@ -224,7 +224,7 @@ def test_estop_latches_until_reset_and_reset_needs_arm_again():
         out = core.apply(VALID, 1.0 + k * 0.01)
         assert is_zero(out) and out.limited                # the latch clipped a valid command
         assert is_zero(core.tick(1.0 + k * 0.01))
-    assert core.apply([0.0] * 4, 1.3) == Stimulation()     # nothing asked, nothing clipped
+    assert core.apply([0.0] * 4, 1.3) == CoreOutput()     # nothing asked, nothing clipped
     assert not core.arm() and core.state == "stopped"
     core.configure({"watchdog_ms": 80.0})                 # a new config does not clear the latch
     assert core.state == "stopped"
@@ -244,12 +244,12 @@ def test_an_internal_exception_faults_to_zero(monkeypatch):
         raise RuntimeError("recruitment table corrupted")
 
     monkeypatch.setattr(core, "_limit", broken)
-    assert core.apply(VALID, 1.0) == Stimulation()
+    assert core.apply(VALID, 1.0) == CoreOutput()
     status = core.status()
     assert status.state == "fault" and "internal: RuntimeError: recruitment table corrupted" in status.faults
     monkeypatch.undo()
     assert is_zero(core.apply(VALID, 1.01)) and not core.arm()
-    assert core.tick(math.inf) == Stimulation() and core.state == "fault"
+    assert core.tick(math.inf) == CoreOutput() and core.state == "fault"
     core.reset()
     assert core.arm() and core.apply(VALID, 1.02).levels.max() > 0.0
 
@@ -257,14 +257,14 @@ def test_an_internal_exception_faults_to_zero(monkeypatch):
 def test_a_bad_tick_clock_faults():
     core = armed()
     ramp_up(core, VALID)
-    assert core.tick(math.nan) == Stimulation() and core.state == "fault"
+    assert core.tick(math.nan) == CoreOutput() and core.state == "fault"
 
 
 def test_disarm_and_status_dict():
     core = armed()
     ramp_up(core, VALID)
-    assert core.disarm() == Stimulation() and core.state == "idle"
-    assert core.apply(VALID, 1.0) == Stimulation(limited=True)
+    assert core.disarm() == CoreOutput() and core.state == "idle"
+    assert core.apply(VALID, 1.0) == CoreOutput(limited=True)
     assert core.status().as_dict() == {"state": "idle", "faults": [],
                                        "counters": {"accepted": 30, "rejected": 0, "limited": 10,
                                                     "watchdog_trips": 0, "estops": 0}}
@@ -363,7 +363,7 @@ def test_a_bad_config_changes_nothing():
         core.configure({"watchdog_ms": -1})
     assert core.config.watchdog_ms == 70.0 and core.state == "stimulating"
     core.configure({"watchdog_ms": 80.0})
-    assert core.state == "idle" and core.output == Stimulation() and core.config.watchdog_ms == 80.0
+    assert core.state == "idle" and core.output == CoreOutput() and core.config.watchdog_ms == 80.0
 
 
 def test_defaults_and_the_config_object_round_trip():
