@@ -3,6 +3,7 @@
     data = load_source("recordings/20250101-120000-demo.mcap")   # or "trials/walk.csv"
     report = session_report(data)                                  # a JSON-able dict
     write_report("recordings/...mcap", out_dir=None)               # report.json + PNGs
+    write_report("recordings/...mcap", pulse_log="pulses.csv")     # a RehaStim 2 emulator's log
 
 Conventions (``docs/MODEL.md``): angles rad in the data, degrees in the report; times s; session
 time of a tick-carrying message is ``tick / rate_hz`` (tick 0 at 0 s), the time axis of every
@@ -30,6 +31,12 @@ What the report holds (keys of `session_report`):
   (``stimulator/status`` messages whose faults or state changed to a fault), each with its
   session time ``t_s``; a status message without a tick is placed at the tick of the last joint
   state received before it, ``after_session`` when it came after the last one.
+- ``device`` (only with a RehaStim 2 emulator's pulse log: ``<recording stem>.rehastim2.csv``
+  or the one beside the recording that overlaps it, `fesloop.analysis.pulse_log.find_pulse_log`;
+  or given with ``--pulses``): ``pulse_log`` (its path) and ``channels``, per device channel
+  ("1".."8"): pulse trains, updates, stops, current (mA) and pulse width (us) mean and max,
+  interval (ms), charge per pulse max (uC); see `fesloop.analysis.pulse_log.device_channels`.
+  The log's rows are placed on the session time axis as the status messages are (below).
 - ``reevaluation`` (with ``--controller CONFIG``): see `fesloop.analysis.reevaluation`.
 """
 
@@ -43,11 +50,12 @@ from pathlib import Path
 
 import numpy as np
 
+from fesloop.analysis.pulse_log import PulseLog, device_channels, find_pulse_log, read_pulse_log
 from fesloop.errors import UserError
 from fesloop.leg.layout import MUSCLES
 
 __all__ = ["SourceData", "load_source", "session_report", "write_report", "stimulation_delivered",
-           "recorded_latencies_ns", "tick_period_stats", "events", "MCAP_MAGIC"]
+           "recorded_latencies_ns", "tick_period_stats", "events", "pulse_session_time", "MCAP_MAGIC"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -60,7 +68,8 @@ class SourceData:
     None (a CSV has none); ticks (n,) or None; reference: dict time/hip/knee (+ velocities and
     accelerations) or None; stim_time (m,), levels (m, 4) delivered per channel; current_ma,
     pulse_width_us, frequency_hz (m, 4) or None; activation_time, activations (k, 4): what the
-    controller commanded (a CSV: its levels); session: the `Session` (MCAP) or None.
+    controller commanded (a CSV: its levels); session: the `Session` (MCAP) or None; pulses:
+    a RehaStim 2 emulator's pulse log or None.
     """
 
     path: Path
@@ -83,16 +92,27 @@ class SourceData:
     activations: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     mode: str | None = None
     session: object = None
+    pulses: PulseLog | None = None
 
     @property
     def duration_s(self) -> float:
         return float(self.time[-1] - self.time[0]) if self.time.size else 0.0
 
 
-def load_source(path: str | os.PathLike) -> SourceData:
+def load_source(path: str | os.PathLike, pulse_log: str | os.PathLike | None = None) -> SourceData:
     """An MCAP session (by its magic bytes, or a .mcap name) or a CSV trial (.csv); anything
-    else, or a missing file, is a `UserError` naming it."""
-    path = Path(path)
+    else, or a missing file, is a `UserError` naming it. With it the pulse log `pulse_log`, or
+    for a session the one `find_pulse_log` finds beside it (none: pulses None)."""
+    source = _load(Path(path))
+    if pulse_log is None and source.session is not None:
+        logged_ns = [entry.log_time_ns for entry in source.session.topic("joint_state")]
+        pulse_log = find_pulse_log(source.path, min(logged_ns), max(logged_ns))
+    if pulse_log is not None:
+        source.pulses = read_pulse_log(pulse_log)
+    return source
+
+
+def _load(path: Path) -> SourceData:
     if not path.exists():
         raise UserError(f"{path}: no such file")
     if path.is_dir():
@@ -232,6 +252,15 @@ def stimulation_delivered(time_s, levels, current_ma=None, pulse_width_us=None, 
     return out
 
 
+def pulse_session_time(source: SourceData) -> np.ndarray:
+    """Session time (s) of each row of the pulse log: on a recording's axis as `_session_time`
+    places it, for a CSV trial seconds since the log's first row."""
+    times = source.pulses.time_s
+    if source.session is None:
+        return times - times[0] if times.size else times
+    return _session_time(source, np.round(times * 1e9).astype(np.int64))[0]
+
+
 def _session_time(source: SourceData, log_times_ns) -> tuple[np.ndarray, np.ndarray]:
     """Session time (s) of messages without a tick: the tick of the last joint state received
     before each (before the first: negative wall seconds); and whether each came after the last."""
@@ -323,6 +352,8 @@ def session_report(source: SourceData) -> dict:
     report["stimulation"] = stimulation_delivered(source.stim_time, source.levels, source.current_ma,
                                                   source.pulse_width_us, source.frequency_hz)
     report["events"] = events(source)
+    if source.pulses is not None:
+        report["device"] = {"pulse_log": str(source.pulses.path), "channels": device_channels(source.pulses)}
     return report
 
 
@@ -332,13 +363,15 @@ def default_out_dir(path: Path) -> Path:
 
 
 def write_report(path: str | os.PathLike, out_dir: str | os.PathLike | None = None, *,
-                 controller_config: str | os.PathLike | None = None) -> dict:
-    """Load `path`, compute the report, write ``report.json`` and the PNG figures into
-    `out_dir` (default `default_out_dir`); returns the report (with ``figures`` and ``json``)."""
+                 controller_config: str | os.PathLike | None = None,
+                 pulse_log: str | os.PathLike | None = None) -> dict:
+    """Load `path` (and `pulse_log`, see `load_source`), compute the report, write
+    ``report.json`` and the PNG figures into `out_dir` (default `default_out_dir`); returns the
+    report (with ``figures`` and ``json``)."""
     from fesloop.analysis.report_figures import draw_figures
 
     path = Path(path)
-    source = load_source(path)
+    source = load_source(path, pulse_log)
     report = session_report(source)
     reevaluated = None
     if controller_config is not None:

@@ -7,6 +7,8 @@ with controller swaps (green) and stimulator faults (red) as vertical lines:
 - ``errors.png``: tracking error measured - reference (deg), only with references;
 - ``stimulation.png``: the level delivered per channel, one panel per muscle;
 - ``latency.png``: histogram of the state -> stimulation latency (us), only for a recording;
+- ``pulses.png``: current (mA) and pulse width (us) per device channel as the RehaStim 2
+  emulator logged them (each held until the channel's next row), only with a pulse log;
 - ``reevaluation.png``: recorded against re-evaluated activations per muscle (``--controller``).
 
 Returns {name: path} of the files written.
@@ -111,6 +113,9 @@ def draw_figures(source, report: dict, out_dir: Path, reevaluation=None) -> dict
             axis.legend(fontsize=8)
             written["latency"] = save_figure(figure, out_dir / "latency.png")
 
+    if source.pulses is not None:
+        written["pulses"] = _draw_pulses(plt, source, report, title, events, out_dir / "pulses.png")
+
     if reevaluation is not None:
         figure, axes = plt.subplots(len(MUSCLES), 1, figsize=(9, 7), sharex=True)
         rms = reevaluation.rms_difference()
@@ -129,3 +134,24 @@ def draw_figures(source, report: dict, out_dir: Path, reevaluation=None) -> dict
         _mark_events(axes, events)
         written["reevaluation"] = save_figure(figure, out_dir / "reevaluation.png")
     return written
+
+
+def _draw_pulses(plt, source, report: dict, title: str, events, path: Path) -> Path:
+    from fesloop.analysis.report import pulse_session_time
+
+    log = source.pulses
+    times = pulse_session_time(source)
+    figure, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
+    for index, (channel, stats) in enumerate(report["device"]["channels"].items()):
+        mine = log.channel == int(channel)
+        for axis, values in zip(axes, (log.current_ma, log.pulse_width_us)):
+            axis.step(times[mine], values[mine], where="post", lw=1.1, color=f"C{index}",
+                      label=f"channel {channel} ({stats['pulse_trains']} trains)")
+    for axis, label in zip(axes, ("current (mA)", "pulse width (us)")):
+        axis.set_ylabel(label)
+        axis.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=7)
+    axes[0].set_title(f"{title}: pulse trains the device got ({log.path.name})")
+    axes[-1].set_xlabel("time (s)")
+    _mark_events(axes, events)
+    return save_figure(figure, path)

@@ -5,8 +5,9 @@ The interface (every backend; times in s)::
     open()                 reach the device (the port, the handshake)
     configure()            tell it the channels, the stimulation interval, the low-frequency factor
     deliver(stimulation)   one tick's channels (the core's limited output, a msgs.Stimulation);
-                           returns what the device was told, after its quantisation
-    keep_alive()           called on every pass of the loop: read answers, feed the device watchdog
+                           returns the tick's leg/stim: what the device was last told
+    keep_alive()           called on every pass of the loop: read answers, feed the device watchdog;
+                           returns the leg/stim of an update it sent then (one that waited), or None
     stop()                 the device stops stimulating (bounded wait; never raises)
     close()
     health()               {name: int} for the diagnostics (ack latencies in us, counts)
@@ -16,6 +17,13 @@ drives a Hasomed RehaStim 2 through `Rehastim2Link`: whole mA, whole us, one mai
 interval in 0.5 ms steps for all channels, the channels at a lower frequency pulsing once every
 factor+1 periods. Every `DeviceError` it raises is a reason for a person; the node latches the
 core in "fault" with it and stops the device.
+
+What leg/stim carries with a device: the channels (and ``limited``) of the update the device
+was last told (written to it: in flight or acknowledged), after its quantisation, never one that
+waited and was replaced. The tick's answer carries the tick's number (the plant in lockstep waits
+for it) with the newest update written, which is an earlier tick's while the device has not
+answered; a waiting update that goes out later (`keep_alive`) is published then, with its own
+tick. So every leg/stim is a pulse train the device got, in the order it got them.
 
 `check_device_ranges(config)` is the parse-time check of a rehastim2 [stimulator] table
 (`StimulatorConfig.__post_init__` calls it): channels 1..8 and distinct, current <= 130 mA, pulse
@@ -51,7 +59,8 @@ class SimBackend:
     def configure(self) -> None: ...
     def deliver(self, stimulation):
         return stimulation
-    def keep_alive(self) -> None: ...
+    def keep_alive(self):
+        return None
     def stop(self) -> None: ...
     def close(self) -> None: ...
     def health(self) -> dict[str, int]:
@@ -126,6 +135,8 @@ class Rehastim2Backend:
         self.emulator: subprocess.Popen | None = None
         self.link: Rehastim2Link | None = None
         self.stopped = False
+        self.told = None      # the leg/stim of the update last written to the device
+        self._waiting = None  # the leg/stim of the update the link keeps until the device answers
 
     def open(self) -> None:
         port = self.config.port
@@ -145,7 +156,8 @@ class Rehastim2Backend:
         self.link.init_channels(sorted(self.channels), self.interval_ms, self.factor, self.low)
 
     def deliver(self, stimulation):
-        """Quantise to what the device takes, send it (newest wins), return what it was told."""
+        """Quantise to what the device takes, send it (newest wins); return what the device was
+        last told, with this tick's number."""
         told = {}
         for index, muscle in enumerate(MUSCLES):
             asked = getattr(stimulation, muscle)
@@ -161,15 +173,28 @@ class Rehastim2Backend:
                 told[muscle] = replace(asked, level=0.0, pulse_width_us=0.0, current_ma=0.0, frequency_hz=0.0)
         if self.link is None or self.stopped:
             raise DeviceError("the RehaStim 2 is not open")
-        self.link.send_update([ChannelPulse(int(told[MUSCLES[i]].pulse_width_us), int(told[MUSCLES[i]].current_ma))
-                               for i in self._order])
-        self.link.poll()
-        return replace(stimulation, **told)
+        asked = replace(stimulation, **told)
+        if self.link.send_update([ChannelPulse(int(told[MUSCLES[i]].pulse_width_us),
+                                               int(told[MUSCLES[i]].current_ma)) for i in self._order]):
+            self.told, self._waiting = asked, None
+        else:
+            self._waiting = asked
+        self._poll()
+        return replace(self.told, tick=stimulation.tick)
 
-    def keep_alive(self) -> None:
-        if self.link is not None and not self.stopped:
-            self.link.poll()
-            self.link.keep_alive()
+    def keep_alive(self):
+        if self.link is None or self.stopped:
+            return None
+        sent = self._poll()
+        self.link.keep_alive()
+        return sent
+
+    def _poll(self):
+        """The link's poll; the leg/stim of the waiting update when it went out now, else None."""
+        if not self.link.poll():
+            return None
+        self.told, self._waiting = self._waiting, None
+        return self.told
 
     def stop(self) -> str | None:
         """Stop the device (once); returns why that failed, or None. The port is closed either way."""

@@ -4,7 +4,8 @@ tty opened with termios (460800 baud, 8 data bits, even parity, 1 stop bit, raw)
 No thread and no unbounded wait: `open` and `stop` wait for their answers at most their timeouts,
 and the loop drives the rest by calling `send_update` and `poll` (which never blocks). At most one
 command is in flight: an update asked for while the previous one is unanswered replaces the
-waiting one (the newest wins; nothing stale is queued). `poll` matches each answer to the command
+waiting one (the newest wins; nothing stale is queued); `send_update` and `poll` say whether they
+wrote an update, so that the caller knows what the device was told. `poll` matches each answer to the command
 in flight and keeps its latency (command written -> answer read, s). The device's watchdog is fed
 by `keep_alive`, which the loop calls: a frozen loop feeds nothing and the device stops itself.
 
@@ -89,13 +90,15 @@ class Rehastim2Link:
                                          low_frequency_channels=low_frequency_channels))
         self._settle(self.answer_timeout_s)
 
-    def send_update(self, pulses: list[ChannelPulse]) -> None:
-        """Send this update now, or if one is in flight, keep it (replacing any older) for `poll`."""
+    def send_update(self, pulses: list[ChannelPulse]) -> bool:
+        """Send this update now (True), or if one is in flight, keep it (replacing any older) for
+        `poll` (False)."""
         if self._in_flight is not None:
             self.updates_replaced += self._waiting is not None
             self._waiting = pulses
-            return
+            return False
         self._send(Command.StartChannelListMode, sm2.start_channel_list(self._next_number(), pulses))
+        return True
 
     def keep_alive(self) -> None:
         """A Watchdog packet if nothing went out for keep_alive_s (call it from the loop)."""
@@ -110,9 +113,9 @@ class Rehastim2Link:
         self._send(Command.StopChannelListMode, sm2.stop_channel_list(self._next_number()))
         self._settle(timeout_s)
 
-    def poll(self) -> None:
-        """Read what arrived (never blocks): match answers, send the waiting update, check the
-        answer timeout."""
+    def poll(self) -> bool:
+        """Read what arrived (never blocks): match answers, send the waiting update (True when it
+        did), check the answer timeout."""
         for packet in self._read():
             self._answered(packet)
         if self._in_flight is not None and time.monotonic() - self._in_flight[1] > self.answer_timeout_s:
@@ -121,6 +124,8 @@ class Rehastim2Link:
         if self._in_flight is None and self._waiting is not None:
             pulses, self._waiting = self._waiting, None
             self._send(Command.StartChannelListMode, sm2.start_channel_list(self._next_number(), pulses))
+            return True
+        return False
 
     @property
     def busy(self) -> bool:

@@ -11,7 +11,9 @@ on). On the way out (SIGTERM, SIGINT, or any error) it publishes zero.
 
 The backend (`fesloop.nodes.rehastim2_backend`, ``[stimulator] backend``) gets the core's
 output: ``sim`` passes it on; ``rehastim2`` tells a RehaStim 2 and what goes out on ``stim`` is
-what the device was told (its quantisation). With a device, our watchdog, an e-stop, the node
+what the device was last told (its quantisation; an update that waited for the device's answer
+and was replaced never appears), once a tick and once more whenever an update that waited goes
+out later; zero (a stop, a fault) goes out at once. With a device, our watchdog, an e-stop, the node
 stopping and every device failure (`DeviceError`: an error answer, no answer, the port gone)
 send the device Stop and latch the core in "stopped" or "fault" with the reason; the device's
 watchdog is fed from `update`, by the loop itself.
@@ -206,10 +208,13 @@ class StimulatorNode(LoopNode):
         self.on_timer(now_s)
         if self.step.core.state != "fault":   # the device's watchdog is fed here only: by a loop that runs
             try:
-                self.backend.keep_alive()
+                sent = self.backend.keep_alive()
             except DeviceError as error:
                 self._device_failed(error)
                 self.send(self.step._stimulation(self.step.core.output), self.step.status(force=True))
+            else:
+                if sent is not None:    # an update that waited for the device's answer went out
+                    self.publish(sent)
         return True
 
     def deactivate(self) -> None:

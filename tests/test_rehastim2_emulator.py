@@ -69,11 +69,14 @@ def test_link_drives_the_emulator_and_it_logs_what_it_delivers(emulator):
     link = Rehastim2Link(device.path)
     link.open()
     link.init_channels([1, 3], 25.0, low_frequency_factor=1, low_frequency_channels=[3])
-    link.send_update([ChannelPulse(300, 40), ChannelPulse(10, 15)])   # 10 us: the device gives 20
-    link.send_update([ChannelPulse(310, 41), ChannelPulse(0, 0)])     # in flight: waits
-    link.send_update([ChannelPulse(320, 42), ChannelPulse(0, 0)])     # replaces the waiting one
-    settle(link)
-    settle(link)
+    assert link.send_update([ChannelPulse(300, 40), ChannelPulse(10, 15)])   # 10 us: the device gives 20
+    assert not link.send_update([ChannelPulse(310, 41), ChannelPulse(0, 0)])     # one in flight: it waits
+    assert not link.send_update([ChannelPulse(320, 42), ChannelPulse(0, 0)])     # replaces the waiting one
+    sent = []
+    while link.busy:   # the first answer sends the waiting update: poll says so, once
+        sent.append(link.poll())
+        time.sleep(0.001)
+    assert sent.count(True) == 1
     link.stop()
     link.close()
     assert device.close() == 0

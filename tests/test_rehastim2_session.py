@@ -1,10 +1,12 @@
 """Sessions that drive a RehaStim 2: real processes, real Zenoh, the emulator on a real
-pseudo-terminal. What the device logged against what the loop recorded; every way out stops it."""
+pseudo-terminal. What the device logged against what the loop recorded (tick by tick, and through
+`fesloop report`); every way out stops it."""
 
 from __future__ import annotations
 
 import csv
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -12,10 +14,11 @@ import time
 import tomllib
 from pathlib import Path
 
+import matplotlib.image
 import pytest
 
 from bus_helpers import open_peer, stimulator_and_controller, stop_node
-from conftest import run_cli
+from conftest import cli, run_cli
 from session_configs import write_config
 
 from fesloop.analysis.recording import read_session
@@ -52,18 +55,32 @@ def session_log(directory: Path) -> Path:
     return path
 
 
+def device_timeline(rows) -> list[tuple[str, dict[int, tuple[int, int]]]]:
+    """What the device was told, in order: (event, {device channel: (current mA, pulse width
+    us)}) per update, and per stop (any other event: zero on every channel)."""
+    out, current, event = [], None, None
+    for row in rows:
+        channel = int(row["channel"])
+        if current is None or channel in current or row["event"] != event:
+            current, event = {}, row["event"]
+            out.append((event, current))
+        current[channel] = (int(row["current_ma"]), int(row["pulse_width_us"]))
+    return out
+
+
 def updates(rows) -> list[dict[int, tuple[int, int]]]:
     """The logged updates, each {device channel: (current mA, pulse width us)}."""
-    out, current = [], None
-    for row in rows:
-        if row["event"] != "update":
-            current = None
-            continue
-        if current is None or int(row["channel"]) in current:
-            current = {}
-            out.append(current)
-        current[int(row["channel"])] = (int(row["current_ma"]), int(row["pulse_width_us"]))
-    return out
+    return [trains for event, trains in device_timeline(rows) if event == "update"]
+
+
+def collapsed(sequence: list) -> list:
+    """`sequence` without its consecutive repeats."""
+    return [item for index, item in enumerate(sequence) if index == 0 or item != sequence[index - 1]]
+
+
+def trains_of(stim: dict) -> dict[int, tuple[int, int]]:
+    """A recorded leg/stim as {device channel: (current mA, pulse width us)}."""
+    return {DEVICE_OF[m]: (stim[m]["current_ma"], stim[m]["pulse_width_us"]) for m in MUSCLES}
 
 
 def run_session(tmp_path, port="emulator", duration_s=2.0, mode="lockstep"):
@@ -74,28 +91,45 @@ def run_session(tmp_path, port="emulator", duration_s=2.0, mode="lockstep"):
     return config, done, json.loads(summary.read_text())
 
 
-def test_logged_pulse_trains_are_the_limited_levels_through_the_calibration(tmp_path):
-    config, done, summary = run_session(tmp_path)
+@pytest.fixture(scope="module")
+def emulated(tmp_path_factory):
+    """One lockstep session through the emulator the stimulator node starts: the config, the
+    summary, the recording read back, and the emulator's pulse log."""
+    config, done, summary = run_session(tmp_path_factory.mktemp("emulated"))
     assert done.returncode == 0, done.stderr
     assert summary["complete"] and summary["ticks"] > 150
-    session = read_session(summary["recording"])
-    table = tomllib.loads(config.read_text())["stimulator"]
-    core = StimulatorCore(parse_stimulator_config(table))
+    return config, summary, read_session(summary["recording"]), session_log(config.parent / "recordings")
+
+
+def limited_trains(config: Path, session) -> dict[int, dict[int, tuple[int, int]]]:
+    """tick -> what the core limits its recorded activation to, through the device's quantisation."""
+    core = StimulatorCore(parse_stimulator_config(tomllib.loads(config.read_text())["stimulator"]))
     core.arm()
-    expected = {}   # tick -> what the core limits its recorded activation to, through the device's quantisation
+    expected = {}
     for entry in session.topic("activation"):
         a = entry.data
         limited = core.apply([a[m] for m in MUSCLES], a["tick"] * 0.01)
         expected[a["tick"]] = {DEVICE_OF[m]: (round(c.current_ma), round(c.pulse_width_us)) if c.level > 0 else (0, 0)
                                for m, c in zip(MUSCLES, limited.channels)}
+    return expected
+
+
+def test_logged_pulse_trains_are_the_limited_levels_through_the_calibration(emulated):
+    config, summary, session, log = emulated
+    expected = limited_trains(config, session)
     told = {}
     for entry in session.topic("stim"):
-        s = entry.data
-        trains = {DEVICE_OF[m]: (s[m]["current_ma"], s[m]["pulse_width_us"]) for m in MUSCLES}
+        trains = trains_of(entry.data)
         assert all(float(v).is_integer() for channel in trains.values() for v in channel)   # whole mA, whole us
-        told.setdefault(s["tick"], trains)   # the answer to that tick's activation comes first
-    assert len(expected) > 150 and all(told[tick] == trains for tick, trains in expected.items())
-    logged = updates(pulse_trains(session_log(config.parent / "recordings")))
+        told.setdefault(entry.data["tick"], trains)   # the answer to that tick's activation comes first
+    # each tick is answered with its own activation's trains, or (the device had not answered
+    # yet) with those of an earlier tick's, never going back
+    assert len(expected) > 150
+    earliest = 0
+    for tick in sorted(expected):
+        earliest = next((j for j in range(earliest, tick + 1) if expected.get(j) == told[tick]), None)
+        assert earliest is not None, (tick, told[tick], expected[tick])
+    logged = updates(pulse_trains(log))
     assert len(logged) > 20
     # the device got the newest of them at each answer: the logged trains are a subsequence of what was told
     remaining = iter(expected.values())
@@ -104,7 +138,94 @@ def test_logged_pulse_trains_are_the_limited_levels_through_the_calibration(tmp_
     assert any(c.get("ack_latency_p99_us", 0) > 0 for c in diagnostics)
     status = [e.data for e in session.topic("stimulator/status")][-1]
     assert status["state"] == "stopped" and "the device is stopped" in status["faults"][0]
-    assert pulse_trains(session_log(config.parent / "recordings"))[-1]["event"] == "stop"
+    assert pulse_trains(log)[-1]["event"] == "stop"
+
+
+def test_leg_stim_carries_only_what_the_device_was_told(emulated):
+    config, summary, session, log = emulated
+    diagnostics = [e.data["counters"] for e in session.topic("diagnostics") if e.data["node"] == "stimulator"]
+    assert max(c.get("updates_replaced", 0) for c in diagnostics) > 20   # updates were replaced
+    stims = session.topic("stim")
+    expected = limited_trains(config, session)
+    answers = {}
+    for entry in stims:
+        answers.setdefault(entry.data["tick"], trains_of(entry.data))
+    stale = sum(answers[tick] != trains for tick, trains in expected.items())
+    assert stale > 20   # ticks answered with what the device was last told, not with what was asked
+    recorded = collapsed([trains_of(entry.data) for entry in stims])
+    told = collapsed([trains for event, trains in device_timeline(pulse_trains(log))])
+    # tick by tick, in order: every recorded leg/stim is a train the device got and every train it
+    # got is recorded (but for the final stop, which may come after the recorder stopped)
+    assert recorded == told[:len(recorded)] and len(recorded) >= len(told) - 1, \
+        next(((i, r, t) for i, (r, t) in enumerate(zip(recorded, told)) if r != t), (len(recorded), len(told)))
+
+
+def channel_numbers(rows: list[dict]) -> dict[str, dict]:
+    """The report's device numbers per channel, from the pulse log read with csv."""
+    out = {}
+    for channel in sorted({int(r["channel"]) for r in rows}):
+        mine = [r for r in rows if int(r["channel"]) == channel]
+        updated = [r for r in mine if r["event"] == "update"]
+        trains = [(int(r["current_ma"]), int(r["pulse_width_us"])) for r in updated
+                  if int(r["current_ma"]) > 0 and int(r["pulse_width_us"]) > 0]
+        out[str(channel)] = {"updates": len(updated), "pulse_trains": len(trains), "stops": len(mine) - len(updated),
+                             "current_ma": max(c for c, _ in trains), "pulse_width_us": max(w for _, w in trains),
+                             "current_mean": sum(c for c, _ in trains) / len(trains),
+                             "width_mean": sum(w for _, w in trains) / len(trains),
+                             "interval_ms": float(updated[-1]["interval_ms"]),
+                             "charge_uC": max(c * w for c, w in trains) / 1000}
+    return out
+
+
+def test_report_reads_the_pulse_log_beside_the_recording(emulated, tmp_path):
+    config, summary, session, log = emulated
+    # the log under another session stamp than the recording's (the stimulator node named it at
+    # its own start), beside a decoy an hour older: found by the time its rows cover
+    directory = tmp_path / "recordings"
+    directory.mkdir()
+    recording = Path(shutil.copy(summary["recording"], directory / "20260101-120000-hil.mcap"))
+    found = Path(shutil.copy(log, directory / "20260101-120001-hil.rehastim2.csv"))
+    rows = pulse_trains(log)
+    with open(directory / "20260101-110000-hil.rehastim2.csv", "w", newline="") as handle:
+        decoy = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        decoy.writeheader()
+        decoy.writerows({**r, "time_s": f"{float(r['time_s']) - 3600:.6f}", "current_ma": "1"} for r in rows)
+    out = tmp_path / "report"
+    done = cli("report", recording, "--out", out)
+    assert done.returncode == 0, done.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["device"]["pulse_log"] == str(found)
+    expected = channel_numbers(rows)
+    assert sorted(report["device"]["channels"]) == sorted(str(c) for c in DEVICE_OF.values()) == sorted(expected)
+    for channel, numbers in expected.items():
+        got = report["device"]["channels"][channel]
+        assert (got["updates"], got["pulse_trains"], got["stops"]) == (numbers["updates"], numbers["pulse_trains"],
+                                                                      numbers["stops"])
+        assert numbers["pulse_trains"] > 20 and numbers["stops"] >= 1
+        assert got["current_ma"]["max"] == numbers["current_ma"]
+        assert got["pulse_width_us"]["max"] == numbers["pulse_width_us"]
+        assert got["current_ma"]["mean"] == pytest.approx(numbers["current_mean"], rel=1e-12)
+        assert got["pulse_width_us"]["mean"] == pytest.approx(numbers["width_mean"], rel=1e-12)
+        assert got["interval_ms"] == numbers["interval_ms"] > 0
+        assert got["charge_per_pulse_uC_max"] == pytest.approx(numbers["charge_uC"], rel=1e-12)
+    assert f"device channel {DEVICE_OF['knee_extensor']}: " in done.stdout
+    image = matplotlib.image.imread(report["figures"]["pulses"])
+    assert Path(report["figures"]["pulses"]).parent == out and image.shape[0] > 300
+    assert image[..., :3].std() > 0.05 and len({tuple(p) for p in image[..., :3].reshape(-1, 3)[::7]}) > 20
+    # given with --pulses, the decoy is read instead
+    done = cli("report", recording, "--out", out, "--pulses", directory / "20260101-110000-hil.rehastim2.csv")
+    assert done.returncode == 0, done.stderr
+    channels = json.loads((out / "report.json").read_text())["device"]["channels"]
+    assert all(c["current_ma"]["max"] == 1 for c in channels.values())
+
+
+def test_a_pulse_log_that_is_not_one_is_exit_2_naming_the_file(emulated, tmp_path):
+    config, summary, session, log = emulated
+    bad = tmp_path / "bad.rehastim2.csv"
+    bad.write_text("time_s,event,channel\n1,update,1\n")
+    done = cli("report", summary["recording"], "--out", tmp_path / "out", "--pulses", bad)
+    assert done.returncode == 2 and str(bad) in done.stderr and "not a RehaStim 2 pulse log" in done.stderr
+    assert "Traceback" not in done.stderr
 
 
 @pytest.mark.parametrize("fault, reason", [("error@10", "rehastim2: stimulator error: electrode error"),

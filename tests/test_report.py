@@ -55,6 +55,7 @@ def test_report_numbers_match_an_independent_computation(session, tmp_path):
     assert completed.returncode == 0, completed.stderr
     assert "tracking RMS" in completed.stdout and str(out / "report.json") in completed.stdout
     report = json.loads((out / "report.json").read_text())
+    assert "device" not in report and "pulses" not in report["figures"]   # the sim backend: no pulse log
     messages = _messages(recording)
     rate = 100.0
 

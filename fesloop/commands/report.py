@@ -1,8 +1,10 @@
-"""``fesloop report FILE.mcap|TRIAL.csv [--out DIR] [--controller CONFIG]``: metrics and figures.
+"""``fesloop report FILE.mcap|TRIAL.csv [--out DIR] [--controller CONFIG] [--pulses LOG.csv]``.
 
-Writes ``report.json`` and PNG figures (angles, errors, stimulation, latency; with
-``--controller``, re-evaluated activations) into DIR (default: ``<stem>-report/`` beside the
-file) and prints a short summary. See `fesloop.analysis.report` for what is measured and how.
+Writes ``report.json`` and PNG figures (angles, errors, stimulation, latency; with a RehaStim 2
+emulator's pulse log, the pulse trains per device channel; with ``--controller``, re-evaluated
+activations) into DIR (default: ``<stem>-report/`` beside the file) and prints a short summary.
+The pulse log is ``--pulses LOG.csv``, or for a recording the one beside it
+(`fesloop.analysis.pulse_log.find_pulse_log`). See `fesloop.analysis.report` for what is measured and how.
 ``--controller CONFIG`` (a session config: its ``[controller]`` and ``[reference]``) re-runs
 that controller offline over the recorded joint states (`fesloop.analysis.reevaluation`).
 """
@@ -20,12 +22,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="directory for report.json and the figures (default: <stem>-report/ beside the file)")
     parser.add_argument("--controller", default=None, metavar="CONFIG",
                         help="session config whose [controller] is re-evaluated, open loop, on the recorded states")
+    parser.add_argument("--pulses", default=None, metavar="LOG.csv",
+                        help="a RehaStim 2 emulator's pulse log (default: <stem>.rehastim2.csv, or the "
+                             "*.rehastim2.csv beside a recording that overlaps it)")
 
 
 def run(args: argparse.Namespace) -> int:
     from fesloop.analysis.report import write_report
 
-    report = write_report(args.file, args.out, controller_config=args.controller)
+    report = write_report(args.file, args.out, controller_config=args.controller, pulse_log=args.pulses)
     print(format_report(report))
     return 0
 
@@ -58,6 +63,11 @@ def format_report(report: dict) -> str:
         charge = "" if stats["charge_uC"] is None else f", charge {stats['charge_uC']:.1f} uC"
         lines.append(f"  {muscle}: above 0 for {stats['time_above_threshold_s']:.2f} s, mean level "
                      f"{stats['mean_level']:.3f}{charge}")
+    for channel, stats in (report["device"]["channels"] if "device" in report else {}).items():
+        lines.append(f"  device channel {channel}: {stats['pulse_trains']} pulse trains in {stats['updates']} updates, "
+                     f"{stats['stops']} stops, max {_number(stats['current_ma']['max'], 'mA')}, "
+                     f"{_number(stats['pulse_width_us']['max'], 'us')}, "
+                     f"{_number(stats['charge_per_pulse_uC_max'], 'uC', 2)} a pulse")
     for event in report["events"]:
         if event["kind"] == "controller_swap":
             lines.append(f"  event {event['t_s']:.2f} s: controller {event['from']} -> {event['to']} "
