@@ -5,9 +5,10 @@ No thread and no unbounded wait: `open` and `stop` wait for their answers at mos
 and the loop drives the rest by calling `send_update` and `poll` (which never blocks). At most one
 command is in flight: an update asked for while the previous one is unanswered replaces the
 waiting one (the newest wins; nothing stale is queued); `send_update` and `poll` say whether they
-wrote an update, so that the caller knows what the device was told. `poll` matches each answer to the command
-in flight and keeps its latency (command written -> answer read, s). The device's watchdog is fed
-by `keep_alive`, which the loop calls: a frozen loop feeds nothing and the device stops itself.
+wrote an update, so that the caller knows what the device was told. `poll` matches each answer to
+the command in flight and keeps its latency (command written -> answer read, s). The device's
+watchdog is fed by `keep_alive`, which the loop calls: a frozen loop feeds nothing and the device
+stops itself.
 
 `DeviceError` is every way the device says no or goes away: an error answer, no answer within
 `answer_timeout_s`, a FramingError, the port closing (EIO, EOF). Its message is for a person.

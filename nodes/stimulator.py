@@ -13,10 +13,10 @@ The backend (`fesloop.nodes.rehastim2_backend`, ``[stimulator] backend``) gets t
 output: ``sim`` passes it on; ``rehastim2`` tells a RehaStim 2 and what goes out on ``stim`` is
 what the device was last told (its quantisation; an update that waited for the device's answer
 and was replaced never appears), once a tick and once more whenever an update that waited goes
-out later; zero (a stop, a fault) goes out at once. With a device, our watchdog, an e-stop, the node
-stopping and every device failure (`DeviceError`: an error answer, no answer, the port gone)
-send the device Stop and latch the core in "stopped" or "fault" with the reason; the device's
-watchdog is fed from `update`, by the loop itself.
+out later; zero (a stop, a fault) goes out at once. With a device, our watchdog, an e-stop, the
+node stopping and every device failure (`DeviceError`: an error answer, no answer, the port
+gone) send the device Stop and latch the core in "stopped" or "fault" with the reason; the
+device's watchdog is fed from `update`, by the loop itself.
 
 The watchdog's clock: in ``realtime`` the wall clock (monotonic), as on a person. In
 ``lockstep`` the session's own time, tick / rate_hz of the newest joint state: a lockstep

@@ -211,7 +211,8 @@ def test_report_reads_the_pulse_log_beside_the_recording(emulated, tmp_path):
     assert f"device channel {DEVICE_OF['knee_extensor']}: " in done.stdout
     image = matplotlib.image.imread(report["figures"]["pulses"])
     assert Path(report["figures"]["pulses"]).parent == out and image.shape[0] > 300
-    assert image[..., :3].std() > 0.05 and len({tuple(p) for p in image[..., :3].reshape(-1, 3)[::7]}) > 20
+    drawn = (image[..., :3] < 0.9).any(axis=-1).mean()   # not blank: lines, axes and labels on white
+    assert drawn > 0.01 and len({tuple(p) for p in image[..., :3].reshape(-1, 3)[::7]}) > 20
     # given with --pulses, the decoy is read instead
     done = cli("report", recording, "--out", out, "--pulses", directory / "20260101-110000-hil.rehastim2.csv")
     assert done.returncode == 0, done.stderr

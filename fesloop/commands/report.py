@@ -4,7 +4,8 @@ Writes ``report.json`` and PNG figures (angles, errors, stimulation, latency; wi
 emulator's pulse log, the pulse trains per device channel; with ``--controller``, re-evaluated
 activations) into DIR (default: ``<stem>-report/`` beside the file) and prints a short summary.
 The pulse log is ``--pulses LOG.csv``, or for a recording the one beside it
-(`fesloop.analysis.pulse_log.find_pulse_log`). See `fesloop.analysis.report` for what is measured and how.
+(`fesloop.analysis.pulse_log.find_pulse_log`). See `fesloop.analysis.report` for what is
+measured and how.
 ``--controller CONFIG`` (a session config: its ``[controller]`` and ``[reference]``) re-runs
 that controller offline over the recorded joint states (`fesloop.analysis.reevaluation`).
 """
@@ -64,9 +65,9 @@ def format_report(report: dict) -> str:
         lines.append(f"  {muscle}: above 0 for {stats['time_above_threshold_s']:.2f} s, mean level "
                      f"{stats['mean_level']:.3f}{charge}")
     for channel, stats in (report["device"]["channels"] if "device" in report else {}).items():
-        lines.append(f"  device channel {channel}: {stats['pulse_trains']} pulse trains in {stats['updates']} updates, "
-                     f"{stats['stops']} stops, max {_number(stats['current_ma']['max'], 'mA')}, "
-                     f"{_number(stats['pulse_width_us']['max'], 'us')}, "
+        lines.append(f"  device channel {channel}: {stats['pulse_trains']} pulse trains in "
+                     f"{stats['updates']} updates, {stats['stops']} stops, max "
+                     f"{_number(stats['current_ma']['max'], 'mA')}, {_number(stats['pulse_width_us']['max'], 'us')}, "
                      f"{_number(stats['charge_per_pulse_uC_max'], 'uC', 2)} a pulse")
     for event in report["events"]:
         if event["kind"] == "controller_swap":
