@@ -99,20 +99,10 @@ class SourceData:
         return float(self.time[-1] - self.time[0]) if self.time.size else 0.0
 
 
-def load_source(path: str | os.PathLike, pulse_log: str | os.PathLike | None = None) -> SourceData:
+def load_source(path: str | os.PathLike) -> SourceData:
     """An MCAP session (by its magic bytes, or a .mcap name) or a CSV trial (.csv); anything
-    else, or a missing file, is a `UserError` naming it. With it the pulse log `pulse_log`, or
-    for a session the one `find_pulse_log` finds beside it (none: pulses None)."""
-    source = _load(Path(path))
-    if pulse_log is None and source.session is not None:
-        logged_ns = [entry.log_time_ns for entry in source.session.topic("joint_state")]
-        pulse_log = find_pulse_log(source.path, min(logged_ns), max(logged_ns))
-    if pulse_log is not None:
-        source.pulses = read_pulse_log(pulse_log)
-    return source
-
-
-def _load(path: Path) -> SourceData:
+    else, or a missing file, is a `UserError` naming it."""
+    path = Path(path)
     if not path.exists():
         raise UserError(f"{path}: no such file")
     if path.is_dir():
@@ -357,6 +347,14 @@ def session_report(source: SourceData) -> dict:
     return report
 
 
+def _pulse_log(source: SourceData, pulse_log: str | os.PathLike | None) -> PulseLog | None:
+    """`pulse_log` read, or for a recording the one `find_pulse_log` finds beside it, or None."""
+    if pulse_log is None and source.session is not None:
+        logged_ns = [entry.log_time_ns for entry in source.session.topic("joint_state")]
+        pulse_log = find_pulse_log(source.path, min(logged_ns), max(logged_ns))
+    return None if pulse_log is None else read_pulse_log(pulse_log)
+
+
 def default_out_dir(path: Path) -> Path:
     """``<dir>/<stem>-report/`` beside the file."""
     return path.with_name(f"{path.stem}-report")
@@ -365,13 +363,14 @@ def default_out_dir(path: Path) -> Path:
 def write_report(path: str | os.PathLike, out_dir: str | os.PathLike | None = None, *,
                  controller_config: str | os.PathLike | None = None,
                  pulse_log: str | os.PathLike | None = None) -> dict:
-    """Load `path` (and `pulse_log`, see `load_source`), compute the report, write
+    """Load `path` (and `pulse_log`, or the one beside a recording), compute the report, write
     ``report.json`` and the PNG figures into `out_dir` (default `default_out_dir`); returns the
     report (with ``figures`` and ``json``)."""
     from fesloop.analysis.report_figures import draw_figures
 
     path = Path(path)
-    source = load_source(path, pulse_log)
+    source = load_source(path)
+    source.pulses = _pulse_log(source, pulse_log)
     report = session_report(source)
     reevaluated = None
     if controller_config is not None:
