@@ -154,9 +154,9 @@ def test_leg_stim_carries_only_what_the_device_was_told(emulated):
     assert stale > 20   # ticks answered with what the device was last told, not with what was asked
     recorded = collapsed([trains_of(entry.data) for entry in stims])
     told = collapsed([trains for event, trains in device_timeline(pulse_trains(log))])
-    # tick by tick, in order: every recorded leg/stim is a train the device got and every train it
-    # got is recorded (but for the final stop, which may come after the recorder stopped)
-    assert recorded == told[:len(recorded)] and len(recorded) >= len(told) - 1, \
+    # tick by tick, in order: every recorded leg/stim is a train the device got, and every train it
+    # got (the final stop's zero too: the recorder is stopped after the stimulator) is recorded
+    assert recorded == told, \
         next(((i, r, t) for i, (r, t) in enumerate(zip(recorded, told)) if r != t), (len(recorded), len(told)))
 
 
