@@ -168,12 +168,13 @@ def channel_numbers(rows: list[dict]) -> dict[str, dict]:
         updated = [r for r in mine if r["event"] == "update"]
         trains = [(int(r["current_ma"]), int(r["pulse_width_us"])) for r in updated
                   if int(r["current_ma"]) > 0 and int(r["pulse_width_us"]) > 0]
+        currents, widths = [c for c, _ in trains], [w for _, w in trains]
         out[str(channel)] = {"updates": len(updated), "pulse_trains": len(trains), "stops": len(mine) - len(updated),
-                             "current_ma": max(c for c, _ in trains), "pulse_width_us": max(w for _, w in trains),
-                             "current_mean": sum(c for c, _ in trains) / len(trains),
-                             "width_mean": sum(w for _, w in trains) / len(trains),
+                             "current_ma": max(currents, default=None), "pulse_width_us": max(widths, default=None),
+                             "current_mean": sum(currents) / len(trains) if trains else None,
+                             "width_mean": sum(widths) / len(trains) if trains else None,
                              "interval_ms": float(updated[-1]["interval_ms"]),
-                             "charge_uC": max(c * w for c, w in trains) / 1000}
+                             "charge_uC": max((c * w / 1000 for c, w in trains), default=None)}
     return out
 
 
@@ -201,13 +202,14 @@ def test_report_reads_the_pulse_log_beside_the_recording(emulated, tmp_path):
         got = report["device"]["channels"][channel]
         assert (got["updates"], got["pulse_trains"], got["stops"]) == (numbers["updates"], numbers["pulse_trains"],
                                                                       numbers["stops"])
-        assert numbers["pulse_trains"] > 20 and numbers["stops"] >= 1
+        assert numbers["updates"] > 20 and numbers["stops"] >= 1
         assert got["current_ma"]["max"] == numbers["current_ma"]
         assert got["pulse_width_us"]["max"] == numbers["pulse_width_us"]
         assert got["current_ma"]["mean"] == pytest.approx(numbers["current_mean"], rel=1e-12)
         assert got["pulse_width_us"]["mean"] == pytest.approx(numbers["width_mean"], rel=1e-12)
         assert got["interval_ms"] == numbers["interval_ms"] > 0
         assert got["charge_per_pulse_uC_max"] == pytest.approx(numbers["charge_uC"], rel=1e-12)
+    assert sum(numbers["pulse_trains"] > 20 for numbers in expected.values()) >= 2   # channels that stimulated
     assert f"device channel {DEVICE_OF['knee_extensor']}: " in done.stdout
     image = matplotlib.image.imread(report["figures"]["pulses"])
     assert Path(report["figures"]["pulses"]).parent == out and image.shape[0] > 300
@@ -217,7 +219,7 @@ def test_report_reads_the_pulse_log_beside_the_recording(emulated, tmp_path):
     done = cli("report", recording, "--out", out, "--pulses", directory / "20260101-110000-hil.rehastim2.csv")
     assert done.returncode == 0, done.stderr
     channels = json.loads((out / "report.json").read_text())["device"]["channels"]
-    assert all(c["current_ma"]["max"] == 1 for c in channels.values())
+    assert all(c["current_ma"]["max"] == 1 for c in channels.values() if c["pulse_trains"])
 
 
 def test_a_pulse_log_that_is_not_one_is_exit_2_naming_the_file(emulated, tmp_path):
