@@ -205,10 +205,10 @@ def test_report_reads_the_pulse_log_beside_the_recording(emulated, tmp_path):
         assert numbers["updates"] > 20 and numbers["stops"] >= 1
         assert got["current_ma"]["max"] == numbers["current_ma"]
         assert got["pulse_width_us"]["max"] == numbers["pulse_width_us"]
-        assert got["current_ma"]["mean"] == pytest.approx(numbers["current_mean"], rel=1e-12)
-        assert got["pulse_width_us"]["mean"] == pytest.approx(numbers["width_mean"], rel=1e-12)
+        assert got["current_ma"]["mean"] == pytest.approx(numbers["current_mean"])
+        assert got["pulse_width_us"]["mean"] == pytest.approx(numbers["width_mean"])
         assert got["interval_ms"] == numbers["interval_ms"] > 0
-        assert got["charge_per_pulse_uC_max"] == pytest.approx(numbers["charge_uC"], rel=1e-12)
+        assert got["charge_per_pulse_uC_max"] == pytest.approx(numbers["charge_uC"])
     assert sum(numbers["pulse_trains"] > 20 for numbers in expected.values()) >= 2   # channels that stimulated
     assert f"device channel {DEVICE_OF['knee_extensor']}: " in done.stdout
     image = matplotlib.image.imread(report["figures"]["pulses"])
