@@ -4,6 +4,7 @@ pseudo-terminal. What the device logged against what the loop recorded (tick by 
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import shutil
@@ -91,14 +92,31 @@ def run_session(tmp_path, port="emulator", duration_s=2.0, mode="lockstep"):
     return config, done, json.loads(summary.read_text())
 
 
+@contextlib.contextmanager
+def emulator_port(log: Path, *faults: str):
+    """An emulator logging to `log` with `faults` (``--fault`` values): its device path."""
+    command = [sys.executable, "-m", "fesloop.cli", "emulate", "rehastim2", "--log", str(log)]
+    emulator = subprocess.Popen(command + [a for fault in faults for a in ("--fault", fault)],
+                                stdout=subprocess.PIPE, text=True)
+    try:
+        yield emulator.stdout.readline().strip()
+    finally:
+        emulator.terminate()
+        emulator.wait(timeout=10)
+
+
 @pytest.fixture(scope="module")
 def emulated(tmp_path_factory):
-    """One lockstep session through the emulator the stimulator node starts: the config, the
-    summary, the recording read back, and the emulator's pulse log."""
-    config, done, summary = run_session(tmp_path_factory.mktemp("emulated"))
+    """One lockstep session through an emulator that answers 3 ms late, so that the loop, faster
+    than that, has updates replaced: the config, the summary, the recording read back, and the
+    emulator's pulse log."""
+    directory = tmp_path_factory.mktemp("emulated")
+    log = directory / "device.rehastim2.csv"
+    with emulator_port(log, "late@3") as port:
+        config, done, summary = run_session(directory, port=port, duration_s=4.0)
     assert done.returncode == 0, done.stderr
     assert summary["complete"] and summary["ticks"] > 150
-    return config, summary, read_session(summary["recording"]), session_log(config.parent / "recordings")
+    return config, summary, read_session(summary["recording"]), log
 
 
 def limited_trains(config: Path, session) -> dict[int, dict[int, tuple[int, int]]]:
@@ -235,14 +253,8 @@ def test_a_pulse_log_that_is_not_one_is_exit_2_naming_the_file(emulated, tmp_pat
                                            ("close@10", "rehastim2: the port /dev/pts/")])
 def test_error_answer_and_port_closing_end_in_fault_with_zero_out(tmp_path, fault, reason):
     log = tmp_path / "device.csv"
-    emulator = subprocess.Popen([sys.executable, "-m", "fesloop.cli", "emulate", "rehastim2", "--log", str(log),
-                                 "--fault", fault], stdout=subprocess.PIPE, text=True)
-    try:
-        port = emulator.stdout.readline().strip()
+    with emulator_port(log, fault) as port:
         config, done, summary = run_session(tmp_path, port=port, duration_s=2.0)
-    finally:
-        emulator.terminate()
-        emulator.wait(timeout=10)
     assert done.returncode == 0, done.stderr
     assert summary["complete"]
     assert any(f.startswith(reason) for f in summary["stimulator_faults"]), summary["stimulator_faults"]
