@@ -249,12 +249,14 @@ def test_a_pulse_log_that_is_not_one_is_exit_2_naming_the_file(emulated, tmp_pat
     assert "Traceback" not in done.stderr
 
 
-@pytest.mark.parametrize("fault, reason", [("error@10", "rehastim2: stimulator error: electrode error"),
-                                           ("close@10", "rehastim2: the port /dev/pts/")])
+@pytest.mark.parametrize("fault, reason", [("error@5", "rehastim2: stimulator error: electrode error"),
+                                           ("close@5", "rehastim2: the port /dev/pts/")])
 def test_error_answer_and_port_closing_end_in_fault_with_zero_out(tmp_path, fault, reason):
     log = tmp_path / "device.csv"
+    # realtime: the device gets an update every tick it has answered the last, however loaded the
+    # machine (in lockstep a starved emulator saw fewer than 10 updates of 201 ticks: no fault)
     with emulator_port(log, fault) as port:
-        config, done, summary = run_session(tmp_path, port=port, duration_s=2.0)
+        config, done, summary = run_session(tmp_path, port=port, duration_s=2.0, mode="realtime")
     assert done.returncode == 0, done.stderr
     assert summary["complete"]
     assert any(f.startswith(reason) for f in summary["stimulator_faults"]), summary["stimulator_faults"]
