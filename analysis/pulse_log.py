@@ -15,7 +15,6 @@ its own start, the recorder its file at its own, a second apart at times), the
 
 from __future__ import annotations
 
-import csv
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from fesloop.errors import UserError
+from fesloop.leg.csvfile import read_columns
 from fesloop.nodes.rehastim2_emulator import LOG_FIELDS
 
 __all__ = ["PulseLog", "find_pulse_log", "read_pulse_log", "device_channels", "PULSE_LOG_SUFFIX"]
@@ -49,25 +49,11 @@ def read_pulse_log(path: str | os.PathLike) -> PulseLog:
     naming the file (and the line)."""
     path = Path(path)
     try:
-        with open(path, newline="", encoding="utf-8") as handle:
-            reader = csv.reader(handle)
-            header = next(reader, None)
-            if header is None or tuple(header) != LOG_FIELDS:
-                raise UserError(f"{path}: not a RehaStim 2 pulse log (expected the header {','.join(LOG_FIELDS)})")
-            rows = []
-            for row in reader:
-                try:
-                    time_s, event, channel, current, width, interval = row
-                    rows.append((float(time_s), event, int(channel), int(current), int(width), float(interval)))
-                except ValueError:
-                    raise UserError(f"{path}: line {reader.line_num}: expected {','.join(LOG_FIELDS)} "
-                                    f"(numbers but event), got {','.join(row)!r}") from None
-    except OSError as error:
-        raise UserError(f"{path}: cannot read the pulse log ({error.strerror or error})") from None
-    columns = list(zip(*rows)) if rows else [()] * len(LOG_FIELDS)
-    return PulseLog(path, np.array(columns[0], dtype=float), np.array(columns[1], dtype=str),
-                    np.array(columns[2], dtype=int), np.array(columns[3], dtype=float),
-                    np.array(columns[4], dtype=float), np.array(columns[5], dtype=float))
+        columns = read_columns(path, LOG_FIELDS, text=("event",), what="pulse log", empty_ok=True)
+    except UserError as error:
+        raise UserError(f"{error} (not a RehaStim 2 pulse log: expected the columns {','.join(LOG_FIELDS)})") from None
+    return PulseLog(path, columns["time_s"], columns["event"], columns["channel"].astype(int),
+                    columns["current_ma"], columns["pulse_width_us"], columns["interval_ms"])
 
 
 def find_pulse_log(recording: Path, first_ns: int, last_ns: int) -> Path | None:

@@ -25,7 +25,8 @@ __all__ = ["Columns", "read_columns"]
 
 
 class Columns(Mapping):
-    """The columns read from one CSV file: ``columns[name]`` is a float array (n,).
+    """The columns read from one CSV file: ``columns[name]`` is a float array (n,) (of str for a
+    column read as text).
 
     Holds the requested columns the file has. ``header``: every column of the file, in order;
     ``lines`` (n,): each data row's line in the file, for messages about a row found bad later
@@ -68,12 +69,15 @@ class _Lines:
 
 
 def read_columns(path: str | Path, required: tuple[str, ...], optional: tuple[str, ...] = (), *,
-                 what: str = "data", other_columns: bool = False) -> Columns:
+                 text: tuple[str, ...] = (), what: str = "data", other_columns: bool = False,
+                 empty_ok: bool = False) -> Columns:
     """Read the columns `required` (each must be there) and `optional` of a CSV file.
 
     what: the kind of file, for the messages ("trial" -> "trial file not found"); other_columns:
     allow (and leave unread) columns not named in `required` or `optional` (default: refuse
-    them, naming the closest known one). Every cell of a read column must be a finite number.
+    them, naming the closest known one). Every cell of a read column must be a finite number,
+    except in the columns named in `text`, which are read as stripped strings. empty_ok: a file
+    with a header and no rows gives empty columns instead of an error.
     """
     path = Path(path)
     try:
@@ -87,23 +91,28 @@ def read_columns(path: str | Path, required: tuple[str, ...], optional: tuple[st
             lines = _Lines(handle)
             reader = csv.reader(lines)
             header = _header(path, reader, tuple(required), tuple(optional), other_columns)
-            wanted = [(index, name) for index, name in enumerate(header) if name in required or name in optional]
-            rows, numbers = [], []
+            wanted = [(index, name) for index, name in enumerate(header)
+                      if (name in required or name in optional) and name not in text]
+            spelled = [(index, name) for index, name in enumerate(header) if name in text]
+            rows, words, numbers = [], [], []
             for row in reader:
                 if all(not cell.strip() for cell in row):
                     continue
                 if len(row) != len(header):
                     raise UserError(f"{path}: row {lines.number} has {len(row)} fields, expected {len(header)}")
                 rows.append([_number(path, lines.number, name, row[index]) for index, name in wanted])
+                words.append([row[index].strip() for index, _ in spelled])
                 numbers.append(lines.number)
         except UnicodeDecodeError as error:
             raise UserError(f"{path}: not a UTF-8 text file (byte {error.start}: {error.reason})") from None
         except csv.Error as error:
             raise UserError(f"{path}: not a CSV file ({error})") from None
-    if not rows:
+    if not rows and not empty_ok:
         raise UserError(f"{path}: no data rows after the header")
     data = np.array(rows, dtype=float).reshape(len(rows), len(wanted))
-    return Columns(path, tuple(header), {name: data[:, k].copy() for k, (_, name) in enumerate(wanted)}, tuple(numbers))
+    columns = {name: data[:, k].copy() for k, (_, name) in enumerate(wanted)}
+    columns |= {name: np.array([w[k] for w in words], dtype=str) for k, (_, name) in enumerate(spelled)}
+    return Columns(path, tuple(header), columns, tuple(numbers))
 
 
 def _header(path: Path, reader, required, optional, other_columns: bool) -> list[str]:
