@@ -54,6 +54,7 @@ class SimBackend:
     """Today's behaviour: what the core delivers is what leg/stim carries."""
 
     name = "sim"
+    stops_for_good = False  # the core re-arms after a watchdog trip or an e-stop reset
 
     def open(self) -> None: ...
     def configure(self) -> None: ...
@@ -126,6 +127,7 @@ class Rehastim2Backend:
     """A RehaStim 2 on `config.port` (or an emulator started here when it is "emulator")."""
 
     name = "rehastim2"
+    stops_for_good = True   # a stopped device is not restarted: a new session is needed
 
     def __init__(self, config, *, emulator_log: str | None = None):
         self.config = config

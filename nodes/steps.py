@@ -174,7 +174,7 @@ class StimulatorStep:
 
     def deactivate(self) -> Stimulation:
         """Disarm: zero on every channel."""
-        return self._stimulation(self.core.disarm())
+        return self.as_message(self.core.disarm())
 
     def update(self, command, now_s: float) -> tuple[Stimulation | None, StimulatorStatus | None]:
         core = self.core
@@ -182,7 +182,7 @@ class StimulatorStep:
             trips = core.counters["watchdog_trips"]
             delivered = core.tick(now_s)
             if core.counters["watchdog_trips"] != trips:  # it tripped: the output just went to zero
-                return self._stimulation(delivered), self.status(force=True)
+                return self.as_message(delivered), self.status(force=True)
             return None, self.status()
         if type(command) is EStop:
             if command.reset:
@@ -190,14 +190,14 @@ class StimulatorStep:
                 core.arm()
             else:
                 core.estop(f"{command.source}: {command.reason}")
-            return self._stimulation(core.output), self.status(force=True)
+            return self.as_message(core.output), self.status(force=True)
         if command is MALFORMED:
             delivered = core.apply(None, now_s)
         else:
             self.last_tick = command.tick
             delivered = core.apply([command.hip_flexor, command.hip_extensor, command.knee_flexor,
                                     command.knee_extensor], now_s)
-        return self._stimulation(delivered), self.status()
+        return self.as_message(delivered), self.status()
 
     def status(self, force: bool = False) -> StimulatorStatus | None:
         """The status, if it changed since the last one returned (or `force`), else None."""
@@ -209,7 +209,8 @@ class StimulatorStep:
         return StimulatorStatus(seq=0, stamp_ns=0, state=status.state, faults=tuple(status.faults),
                                 counters=dict(status.counters))
 
-    def _stimulation(self, delivered) -> Stimulation:
+    def as_message(self, delivered) -> Stimulation:
+        """The core's output `delivered` as the leg/stim message of the newest valid tick."""
         hip_flexor, hip_extensor, knee_flexor, knee_extensor = (  # MUSCLES order
             Channel(level=float(c.level), pulse_width_us=float(c.pulse_width_us), current_ma=float(c.current_ma),
                     frequency_hz=float(c.frequency_hz)) for c in delivered.channels)

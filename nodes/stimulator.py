@@ -152,10 +152,10 @@ class StimulatorNode(LoopNode):
         """What the backend told the device (after its quantisation). Our watchdog, an e-stop
         and a device failure stop the device for good (no resume without a new session): the
         core latches "stopped" or "fault" with the reason and zero goes out."""
-        if self.backend.name == "sim":
+        if not self.backend.stops_for_good:
             return stimulation, status
         core = self.step.core
-        if core.state == "armed" and "watchdog" in core.status().faults:
+        if core.state == "armed" and "watchdog" in core.faults:
             self._device_failed("watchdog: no valid activation within "
                                 f"{core.config.watchdog_ms:g} ms (the controller lost, or the session over)")
         elif core.state not in ("stopped", "fault"):
@@ -165,7 +165,7 @@ class StimulatorNode(LoopNode):
                 self._device_failed(error)
         else:
             self._stop_device()
-        return self.step._stimulation(core.output), self.step.status(force=True)
+        return self.step.as_message(core.output), self.step.status(force=True)
 
     def _device_failed(self, error) -> None:
         self.step.core.fault(f"rehastim2: {error}")
@@ -211,7 +211,7 @@ class StimulatorNode(LoopNode):
                 sent = self.backend.keep_alive()
             except DeviceError as error:
                 self._device_failed(error)
-                self.send(self.step._stimulation(self.step.core.output), self.step.status(force=True))
+                self.send(self.step.as_message(self.step.core.output), self.step.status(force=True))
             else:
                 if sent is not None:    # an update that waited for the device's answer went out
                     self.publish(sent)
@@ -219,7 +219,7 @@ class StimulatorNode(LoopNode):
 
     def deactivate(self) -> None:
         core = self.step.core
-        if self.backend.name != "sim" and core.state not in ("stopped", "fault"):
+        if self.backend.stops_for_good and core.state not in ("stopped", "fault"):
             core.estop("the stimulator node stopped (the device is stopped)")
         self._stop_device()            # before the zero goes out, whatever ended the loop
         self.backend.close()
