@@ -32,7 +32,8 @@ Config (the session config's ``[zenoh]`` table, see `fesloop.nodes.config`): the
 default is peer mode on loopback with multicast scouting off; ``listen`` and ``connect`` take
 Zenoh endpoints (``tcp/127.0.0.1:7447``), ``config_file`` a JSON5 Zenoh config that the
 listen/connect keys then extend. Peers find each other by gossip through the first one they
-reach, so one listening node is enough on one machine.
+reach, so one listening node is enough on one machine. ``secure`` adds mutual TLS and
+user-password authentication with a node's credentials (`fesloop.nodes.credentials`).
 """
 
 from __future__ import annotations
@@ -80,6 +81,10 @@ class ZenohSettings:
     config_file: str | None = None
     mode: str = "peer"
     gossip: bool = True  # learn of other peers through the ones we reach, and connect to them
+    # A secured session (see `fesloop.nodes.credentials`): the keys directory, and whose
+    # credentials in it this session presents (a node's name; the launcher's is the operator's)
+    keys: str | None = None
+    identity: str | None = None
 
 
 def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
@@ -103,7 +108,29 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     if settings.connect:
         config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    if settings.keys:
+        _secure(config, settings)
     return config
+
+
+def _secure(config: zenoh.Config, settings: ZenohSettings) -> None:
+    """Mutual TLS and user-password authentication with `settings.identity`'s credentials, and
+    no other link than TLS: whoever has no certificate from the session's CA, or not the
+    password of the name it claims, gets no session with us. What an authenticated peer may
+    do is the config file's ``access_control`` (subjects by certificate common name)."""
+    from fesloop.nodes.credentials import credentials_of
+
+    if not settings.identity:
+        raise UserError(f"{settings.keys}: a secured session needs to know whose credentials to use")
+    own = credentials_of(settings.keys, settings.identity)
+    tls = {"root_ca_certificate": str(own.ca), "enable_mtls": True,
+           "listen_private_key": str(own.private_key), "listen_certificate": str(own.certificate),
+           "connect_private_key": str(own.private_key), "connect_certificate": str(own.certificate)}
+    for key, value in tls.items():
+        config.insert_json5(f"transport/link/tls/{key}", json.dumps(value))
+    config.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+    config.insert_json5("transport/auth/usrpwd", json.dumps({"user": own.name, "password": own.password,
+                                                             "dictionary_file": str(own.passwords)}))
 
 
 def free_ports(count: int, host: str = "127.0.0.1") -> list[int]:

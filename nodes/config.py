@@ -17,7 +17,9 @@
     [stimulator]   backend = "sim", and the stimulator's calibration and limits
     [recorder]     enabled, directory, chunk_size_bytes, flush_s
     [zenoh]        listen, connect (lists of endpoints), config_file (a JSON5 Zenoh config),
-                   gossip (find the other peers through the first one reached; default true)
+                   gossip (find the other peers through the first one reached; default true),
+                   secure (mutual TLS + user-password authentication, tls/ endpoints only),
+                   keys (the secured session's credentials, made by `fesloop keys`)
 
 Each table is declared once below (`SessionTable`, `PlantSettings`, `RecorderTable`,
 `ZenohTable`) or by its owner (`fesloop.nodes.stimulation.StimulatorConfig`,
@@ -41,6 +43,7 @@ from msgspec import Meta
 
 from fesloop.leg.simulation import DEFAULT_MAX_STEP
 from fesloop.nodes.bus import ZenohSettings
+from fesloop.nodes.endpoints import check_endpoints
 from fesloop.nodes.scheduling import MAX_PRIORITY
 from fesloop.schema import Table, integer, number, parse, read_toml
 
@@ -106,6 +109,10 @@ class ZenohTable(Table, frozen=True):
     config_file: str = ""                      # a JSON5 Zenoh config
     mode: Literal["peer", "client"] = "peer"
     gossip: bool = True                        # find the other peers through the first one reached
+    # mutual TLS and user-password authentication with the credentials in `keys`; every
+    # endpoint tls/ (the default listen becomes tls/127.0.0.1:0); access control is config_file's
+    secure: bool = False
+    keys: str = "keys"   # relative to the config file if given, else to the working directory (as recordings/)
 
 
 class SessionTable(Table, frozen=True):
@@ -219,10 +226,7 @@ def load_session(path: str | Path, *, check_parts: bool = True) -> SessionConfig
         directory = (base if "directory" in data.get("recorder", {}) else Path.cwd()) / directory
     recorder = RecorderSettings(enabled=top.recorder.enabled, directory=directory,
                                 chunk_size_bytes=top.recorder.chunk_size_bytes, flush_s=top.recorder.flush_s)
-    z = top.zenoh
-    zenoh_settings = ZenohSettings(listen=_endpoints(z.listen), connect=_endpoints(z.connect),
-                                   config_file=_resolve(base, z.config_file) if z.config_file else None,
-                                   mode=z.mode, gossip=z.gossip)
+    zenoh_settings = _zenoh_settings(top.zenoh, data.get("zenoh", {}), base, source)
     stimulator = parse_stimulator_config(top.stimulator, source=source)
     config = SessionConfig(path=path, text=text, name=top.name or path.stem, rate_hz=top.rate_hz, mode=top.mode,
                            duration_s=top.duration_s, model=model, namespace=top.namespace,
@@ -243,6 +247,20 @@ def load_session(path: str | Path, *, check_parts: bool = True) -> SessionConfig
 
 def _endpoints(value) -> tuple[str, ...]:
     return (value,) if isinstance(value, str) else tuple(value)
+
+
+def _zenoh_settings(z: ZenohTable, given: dict, base: Path, source: str) -> ZenohSettings:
+    """The [zenoh] table as a node opens its session with; a secured session's keys directory
+    resolved as the recorder's directory is, and its endpoints checked to be TLS."""
+    listen, connect, keys = _endpoints(z.listen), _endpoints(z.connect), None
+    if z.secure:
+        listen = listen if "listen" in given else ("tls/127.0.0.1:0",)
+        check_endpoints(listen, f"{source}: zenoh.listen: ", secure=True)
+        check_endpoints(connect, f"{source}: zenoh.connect: ", secure=True)
+        keys = Path(z.keys).expanduser()
+        keys = str(keys if keys.is_absolute() else (base if "keys" in given else Path.cwd()) / keys)
+    return ZenohSettings(listen=listen, connect=connect, mode=z.mode, gossip=z.gossip, keys=keys,
+                         config_file=_resolve(base, z.config_file) if z.config_file else None)
 
 
 def build_controller(config: SessionConfig, subject=None):

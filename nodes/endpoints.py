@@ -45,15 +45,19 @@ def endpoint_settings(args: argparse.Namespace, base: "ZenohSettings") -> "Zenoh
         settings = dataclasses.replace(settings, listen=tuple(args.listen))
     if getattr(args, "no_gossip", False):
         settings = dataclasses.replace(settings, gossip=False)
-    check_endpoints(settings.listen + settings.connect, "")
+    check_endpoints(settings.listen + settings.connect, "", secure=settings.keys is not None)
     return settings
 
 
-def check_endpoints(endpoints, source: str) -> None:
-    """`UserError` (prefixed with `source`) for the first endpoint that is not a locator."""
+def check_endpoints(endpoints, source: str, secure: bool = False) -> None:
+    """`UserError` (prefixed with `source`) for the first endpoint that is not a locator, or,
+    in a secured session, not a TLS one (a tcp/ link would carry no authentication)."""
     for endpoint in endpoints:
         if "/" not in endpoint:
             raise UserError(f"{source}{endpoint!r}: not a Zenoh endpoint (expected e.g. tcp/127.0.0.1:7447)")
+        if secure and not endpoint.startswith("tls/"):
+            raise UserError(f"{source}{endpoint!r}: a secured session ([zenoh] secure = true) takes tls/ endpoints "
+                            "only, e.g. tls/127.0.0.1:7447")
 
 
 def endpoint_arguments(settings: "ZenohSettings") -> list[str]:

@@ -28,6 +28,7 @@ from pathlib import Path
 from fesloop.msgs import DecodeError, Diagnostics, decode
 from fesloop.nodes.bus import NodeBus, ZenohSettings, free_ports
 from fesloop.nodes.config import SessionConfig, load_session
+from fesloop.nodes.credentials import HUB_IDENTITY, check_valid, has_keys, make_keys
 from fesloop.nodes.endpoints import endpoint_arguments
 from fesloop.nodes.node import START_ORDER
 from fesloop.nodes.scheduling import realtime_permitted
@@ -61,13 +62,29 @@ def _node_command(name: str, config: SessionConfig, listen: str, connect: list[s
             *endpoint_arguments(settings)]
 
 
+def _hub_settings(config: SessionConfig, hub: str, progress) -> ZenohSettings:
+    """The launcher's own session: the hub every node connects to. In a secured session it
+    presents the operator's credentials (it acts for whoever runs it), made first if the keys
+    directory has none: a fresh machine runs a secured session with throw-away keys."""
+    keys = config.zenoh.keys
+    if keys is not None:
+        if not has_keys(keys):
+            make_keys(keys)
+            progress(f"  keys: none in {keys}: made throw-away ones there (a CA, a certificate and a password per "
+                     "node; `fesloop keys DIR` makes them by hand)")
+        check_valid(keys)
+    return ZenohSettings(listen=(hub,), connect=(), gossip=False, config_file=config.zenoh.config_file, keys=keys,
+                         identity=HUB_IDENTITY)
+
+
 def launch(config_path: str | Path, *, progress=say) -> Launch:
     config = load_session(config_path)
     names = [n for n in START_ORDER if n != "recorder" or config.recorder.enabled]
     # A fixed full mesh: every node listens on its own port and connects to the hub and to every
     # node started before it. With gossip, two peers could dial each other at once and Zenoh
     # replaced one link with the other mid-session, losing a second of messages on it.
-    hub, *node_endpoints = (f"tcp/127.0.0.1:{port}" for port in free_ports(1 + len(names)))
+    scheme = "tls" if config.zenoh.keys else "tcp"
+    hub, *node_endpoints = (f"{scheme}/127.0.0.1:{port}" for port in free_ports(1 + len(names)))
     endpoints = dict(zip(names, node_endpoints))
     result = Launch(config=config)
     stop_requested = threading.Event()
@@ -84,7 +101,7 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
     processes: dict[str, subprocess.Popen] = {}
     readers: dict[str, threading.Thread] = {}
     try:
-        with NodeBus("launcher", ZenohSettings(listen=(hub,), connect=(), gossip=False), namespace=config.namespace,
+        with NodeBus("launcher", _hub_settings(config, hub, progress), namespace=config.namespace,
                      subscribes=("diagnostics",)) as bus:
             for index, name in enumerate(names):
                 connect = [hub] + [endpoints[earlier] for earlier in names[:index]]

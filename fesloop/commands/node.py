@@ -27,7 +27,9 @@ def run(args: argparse.Namespace) -> int:
     from fesloop.nodes.config import load_session
 
     config = load_session(args.config)
-    config = dataclasses.replace(config, zenoh=endpoint_settings(args, config.zenoh))
+    # a secured session's node presents its own credentials: its name is its certificate's
+    config = dataclasses.replace(config, zenoh=dataclasses.replace(endpoint_settings(args, config.zenoh),
+                                                                   identity=args.name))
     if args.name == "plant":
         from fesloop.nodes.plant import run_plant as run_node
     elif args.name == "controller":
