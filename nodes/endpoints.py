@@ -1,15 +1,17 @@
 """The ``--listen``/``--connect`` options every command that opens a Zenoh session shares.
 
-`add_endpoint_arguments` declares them (and ``--no-gossip`` where asked), `endpoint_settings`
+`add_endpoint_arguments` declares them (and ``--no-gossip``, ``--keys``/``--as`` where asked), `endpoint_settings`
 turns them into the `ZenohSettings` a `NodeBus` opens with (command-line endpoints replace the
 config's ``[zenoh]`` ones), and `endpoint_arguments` writes settings back as the arguments of a
-child node (the launcher, the tests). An endpoint is a Zenoh locator, e.g. tcp/127.0.0.1:7447.
+child node (the launcher, the tests). An endpoint is a Zenoh locator, e.g. tcp/127.0.0.1:7447;
+a secured session's (``--keys``, or ``[zenoh] secure``) a TLS one, tls/127.0.0.1:7447.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from fesloop.errors import UserError
@@ -22,9 +24,10 @@ __all__ = ["add_endpoint_arguments", "endpoint_settings", "endpoint_arguments", 
 
 def add_endpoint_arguments(parser: argparse.ArgumentParser, *, listen: str | None = "Zenoh endpoint to listen on",
                            connect: str = "Zenoh endpoint to connect to", connect_required: bool = False,
-                           gossip_flag: bool = False) -> None:
+                           gossip_flag: bool = False, keys_flag: bool = False) -> None:
     """Declare ``--connect`` (and ``--listen`` unless `listen` is None; ``--no-gossip`` with
-    `gossip_flag`), each repeatable, with these help texts."""
+    `gossip_flag`; ``--keys DIR`` and ``--as NAME`` with `keys_flag`, for a command that joins a
+    secured session from outside), each repeatable, with these help texts."""
     parser.add_argument("--connect", action="append", default=None, required=connect_required, metavar="ENDPOINT",
                         help=f"{connect} (repeatable)")
     if listen is not None:
@@ -33,6 +36,11 @@ def add_endpoint_arguments(parser: argparse.ArgumentParser, *, listen: str | Non
     if gossip_flag:
         parser.add_argument("--no-gossip", action="store_true",
                             help="connect only to the --connect endpoints (the launcher's full mesh)")
+    if keys_flag:
+        parser.add_argument("--keys", metavar="DIR", help="a secured session's keys directory (made by `fesloop keys` "
+                            "or `fesloop run`): join it over mutual TLS with user-password authentication")
+        parser.add_argument("--as", dest="identity", default="operator", metavar="NAME",
+                            help="whose credentials in --keys to present (default: operator)")
 
 
 def endpoint_settings(args: argparse.Namespace, base: "ZenohSettings") -> "ZenohSettings":
@@ -45,6 +53,8 @@ def endpoint_settings(args: argparse.Namespace, base: "ZenohSettings") -> "Zenoh
         settings = dataclasses.replace(settings, listen=tuple(args.listen))
     if getattr(args, "no_gossip", False):
         settings = dataclasses.replace(settings, gossip=False)
+    if getattr(args, "keys", None):
+        settings = dataclasses.replace(settings, keys=str(Path(args.keys).expanduser().resolve()), identity=args.identity)
     check_endpoints(settings.listen + settings.connect, "", secure=settings.keys is not None)
     return settings
 

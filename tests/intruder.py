@@ -1,6 +1,6 @@
 """An intruder on a running session's bus, as its own process: it connects to one endpoint with
 whatever credentials it was given, publishes full-scale activations on ``leg/activation`` and
-prints what it saw as one JSON line. Its Zenoh config is written here by hand, as an outsider's
+prints what it saw as one JSON line; with "estop": true, one e-stop after them. Its Zenoh config is written here by hand, as an outsider's
 would be: none of fesloop's code helps it.
 
     python intruder.py '{"endpoint": "tls/127.0.0.1:PORT", "ca": ..., "certificate": ..., "key": ...,
@@ -57,6 +57,9 @@ def main(plan: dict) -> dict:
                     **{muscle: plan["level"] for muscle in MUSCLES}, "internals": {}}
             publisher.put(json.dumps(body).encode())
             time.sleep(0.002)
+        if plan.get("estop"):  # and an e-stop, which would latch the stimulator at zero
+            session.put("leg/estop", json.dumps({"seq": 0, "stamp_ns": time.time_ns(), "reason": "intruder",
+                                                 "source": "intruder", "reset": False}).encode())
         time.sleep(0.2)
         subscriber.undeclare()
         publisher.undeclare()

@@ -54,6 +54,8 @@ def test_keys_are_read_back_by_cryptography_and_ssl(tmp_path, capsys):
     ca = x509.load_pem_x509_certificate((keys / "ca.pem").read_bytes())
     assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
     passwords = dict(line.split(":", 1) for line in (keys / "passwords.txt").read_text().splitlines())
+    swap = tmp / "swap.toml"
+    swap.write_text('[controller]\ntype = "pid"\n')
     assert sorted(passwords) == sorted(IDENTITIES) and len(set(passwords.values())) == len(IDENTITIES)
     for name in IDENTITIES:
         certificate = x509.load_pem_x509_certificate((keys / f"{name}.pem").read_bytes())
@@ -142,6 +144,8 @@ def attacked(tmp_path_factory):
     config = tmp / "session.toml"
     config.write_text(tomlkit.dumps(document))
     passwords = dict(line.split(":", 1) for line in (keys / "passwords.txt").read_text().splitlines())
+    swap = tmp / "swap.toml"
+    swap.write_text('[controller]\ntype = "pid"\n')
 
     def identity(directory: Path, name: str, password: str | None = None) -> dict:
         return {"ca": str(keys / "ca.pem"), "certificate": str(directory / f"{name}.pem"),
@@ -151,9 +155,10 @@ def attacked(tmp_path_factory):
         "no certificate": ({"ca": str(keys / "ca.pem"), "user": "guest", "password": passwords["guest"]}, 1.0),
         "forged certificate": (identity(forged, "controller", passwords["controller"]), 1.0),
         "wrong password": (identity(keys, "controller", "not-the-password"), 1.0),
-        "guest, not in the ACL": (identity(keys, "guest"), 1.0),
+        "guest, not in the ACL": ({**identity(keys, "guest"), "estop": True}, 1.0),
         "operator, not allowed to command": (identity(keys, "operator"), 1.0),
-        "control: stolen controller credentials": (identity(keys, "controller"), 0.0),  # zero: harmless if let through
+        # zero: harmless when let through; its e-stop is not (the controller may not send one)
+        "control: stolen controller credentials": ({**identity(keys, "controller"), "estop": True}, 0.0),
     }
     session = subprocess.Popen([sys.executable, "-m", "fesloop.cli", "run", str(config), "--json",
                                 str(tmp / "summary.json")], stdout=subprocess.PIPE, text=True)
@@ -165,7 +170,12 @@ def attacked(tmp_path_factory):
             [sys.executable, str(INTRUDER), json.dumps({**credentials, "endpoint": endpoints["stimulator"],
                                                         "first_tick": first_ticks[name], "count": N, "level": level})],
             stdout=subprocess.PIPE, text=True) for name, (credentials, level) in plans.items()}
+        swaps = {who: subprocess.Popen(  # the operator's swap is let through, a guest's finds no controller
+            [sys.executable, "-m", "fesloop.cli", "swap", str(swap), "--connect", endpoints["controller"],
+             "--keys", str(keys), "--as", who, "--timeout", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            text=True) for who in ("operator", "guest")}
         seen = {name: json.loads(process.communicate(timeout=60)[0]) for name, process in intruders.items()}
+        swapped = {who: (process.wait(timeout=60), *process.communicate()) for who, process in swaps.items()}
         time.sleep(0.5)
         session.send_signal(signal.SIGTERM)
         printed += session.communicate(timeout=60)[0]
@@ -175,7 +185,7 @@ def attacked(tmp_path_factory):
             session.communicate()
     assert session.returncode == 0, printed
     summary = json.loads((tmp / "summary.json").read_text())
-    stims, stimulator, states_ns = [], {}, []
+    stims, stimulator, states_ns, states = [], {}, [], []
     with open(summary["recording"], "rb") as file:
         for _, channel, message in make_reader(file).iter_messages():
             if channel.topic == "leg/stim":
@@ -186,9 +196,11 @@ def attacked(tmp_path_factory):
                 body = json.loads(message.data)
                 if body["node"] == "stimulator":
                     stimulator = body  # the last: its final counters
+            elif channel.topic == "leg/stimulator/status":
+                states.append(json.loads(message.data)["state"])
     delivered = {name: len({s["tick"] for s in stims if first <= s["tick"] < first + N})
                  for name, first in first_ticks.items()}
-    return {"printed": printed, "endpoints": endpoints, "seen": seen, "delivered": delivered, "summary": summary,
+    return {"printed": printed, "endpoints": endpoints, "seen": seen, "swapped": swapped, "states": states, "delivered": delivered, "summary": summary,
             "stims": stims, "stimulator": stimulator, "first_ticks": first_ticks,
             "rate_hz": (len(states_ns) - 1) / ((max(states_ns) - min(states_ns)) * 1e-9)}
 
@@ -243,3 +255,13 @@ def test_the_legitimate_loop_keeps_its_rate(attacked):
     counters = stimulator["counters"]  # commands it acted on: the controller's, one a tick, and the control's
     acted_on = counters["accepted"] + counters["rejected"]
     assert acted_on - attacked["delivered"]["control: stolen controller credentials"] <= ticks
+
+
+@pytest.mark.bus
+def test_only_the_operator_stops_or_swaps(attacked):
+    assert attacked["stimulator"]["counters"]["estops"] == 0  # the guest's and the controller's e-stops: dropped
+    assert "stopped" not in attacked["states"]
+    code, out, err = attacked["swapped"]["operator"]
+    assert code == 0 and "swapped pid -> pid" in out, err
+    code, out, err = attacked["swapped"]["guest"]
+    assert code == 2 and "no controller host reachable" in err, (out, err)

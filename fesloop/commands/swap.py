@@ -3,7 +3,8 @@
 CONTROLLER.toml holds a ``[controller]`` table (a session config will do). The controller host
 checks it and switches at a tick boundary without a bump, or refuses and keeps the running one;
 either way it answers and records the event. ``fesloop run`` prints each node's endpoint; the
-controller host's is the one to connect to.
+controller host's is the one to connect to. A secured session (``[zenoh] secure``) answers only
+the operator: ``--keys DIR`` (its keys directory) presents the operator's credentials.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from fesloop.nodes.endpoints import add_endpoint_arguments, endpoint_settings
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("controller", help="TOML file with a [controller] table")
     add_endpoint_arguments(parser, listen=None, connect="the controller host's Zenoh endpoint, e.g. tcp/127.0.0.1:7447",
-                           connect_required=True)
+                           connect_required=True, keys_flag=True)
     parser.add_argument("--namespace", default="leg", help="the session's topic prefix (default: leg)")
     parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the answer")
 
