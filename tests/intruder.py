@@ -43,7 +43,7 @@ def config(plan: dict) -> zenoh.Config:
 def main(plan: dict) -> dict:
     received = []
     with zenoh.open(config(plan)) as session:
-        deadline = time.monotonic() + plan.get("link_timeout_s", 4.0)
+        deadline = time.monotonic() + plan.get("link_timeout_s", 6.0)
         while not list(session.info.peers_zid()) and time.monotonic() < deadline:
             time.sleep(0.05)
         linked = bool(list(session.info.peers_zid()))

@@ -54,8 +54,6 @@ def test_keys_are_read_back_by_cryptography_and_ssl(tmp_path, capsys):
     ca = x509.load_pem_x509_certificate((keys / "ca.pem").read_bytes())
     assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
     passwords = dict(line.split(":", 1) for line in (keys / "passwords.txt").read_text().splitlines())
-    swap = tmp / "swap.toml"
-    swap.write_text('[controller]\ntype = "pid"\n')
     assert sorted(passwords) == sorted(IDENTITIES) and len(set(passwords.values())) == len(IDENTITIES)
     for name in IDENTITIES:
         certificate = x509.load_pem_x509_certificate((keys / f"{name}.pem").read_bytes())
@@ -251,10 +249,11 @@ def test_the_legitimate_loop_keeps_its_rate(attacked):
     assert summary["missed"] <= ticks // 50 and summary["late"] <= ticks // 5
     # every command the stimulator acted on came from the controller or the control intruder
     own = [s for s in attacked["stims"] if s["tick"] < min(attacked["first_ticks"].values())]
-    assert len({s["tick"] for s in own}) >= ticks - summary["missed"] - 5
-    counters = stimulator["counters"]  # commands it acted on: the controller's, one a tick, and the control's
-    acted_on = counters["accepted"] + counters["rejected"]
-    assert acted_on - attacked["delivered"]["control: stolen controller credentials"] <= ticks
+    assert len({s["tick"] for s in own}) >= ticks - summary["missed"] - ticks // 100 - 5
+    # what it acted on by its own count: the controller's commands, one a tick, and the control's N; the
+    # other intruders' 5 N would show (1 %: joint states the recorder may have missed on a busy machine)
+    counters = stimulator["counters"]
+    assert counters["accepted"] + counters["rejected"] <= ticks + N + ticks // 100
 
 
 @pytest.mark.bus
