@@ -82,7 +82,10 @@ def credentials_of(directory: str | Path, name: str) -> Credentials:
         if not path.is_file():
             raise UserError(f"{path}: not found: {name} needs it for a secured session "
                             f"(make a keys directory with `fesloop keys {directory}`)")
-    password = _passwords(files[3]).get(name)
+    try:
+        password = _passwords(files[3]).get(name)
+    except (OSError, UnicodeDecodeError) as error:
+        raise UserError(f"{files[3]}: cannot read the passwords ({error})") from None
     if password is None:
         raise UserError(f"{files[3]}: no password for {name!r} (expected a line '{name}:PASSWORD')")
     return Credentials(name, *files, password)
