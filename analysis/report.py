@@ -364,9 +364,10 @@ def write_report(path: str | os.PathLike, out_dir: str | os.PathLike | None = No
                  controller_config: str | os.PathLike | None = None,
                  pulse_log: str | os.PathLike | None = None) -> dict:
     """Load `path` (and `pulse_log`, or the one beside a recording), compute the report, write
-    ``report.json`` and the PNG figures into `out_dir` (default `default_out_dir`); returns the
-    report (with ``figures`` and ``json``)."""
+    ``report.json``, the PNG figures and the self-contained ``session.html`` into `out_dir`
+    (default `default_out_dir`); returns the report (with ``figures``, ``page`` and ``json``)."""
     from fesloop.analysis.report_figures import draw_figures
+    from fesloop.analysis.report_page import write_page
 
     path = Path(path)
     source = load_source(path)
@@ -384,6 +385,10 @@ def write_report(path: str | os.PathLike, out_dir: str | os.PathLike | None = No
     except OSError as error:
         raise UserError(f"{out}: cannot create the report directory ({error.strerror or error})") from None
     report["figures"] = {name: str(p) for name, p in draw_figures(source, report, out, reevaluated).items()}
+    try:
+        report["page"] = str(write_page(report, out))
+    except OSError as error:
+        raise UserError(f"{out}: cannot write the session page ({error.strerror or error})") from None
     json_path = out / "report.json"
     report["json"] = str(json_path)
     try:

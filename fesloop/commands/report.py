@@ -1,8 +1,9 @@
 """``fesloop report FILE.mcap|TRIAL.csv [--out DIR] [--controller CONFIG] [--pulses LOG.csv]``.
 
-Writes ``report.json`` and PNG figures (angles, errors, stimulation, latency; with a RehaStim 2
+Writes ``report.json``, PNG figures (angles, errors, stimulation, latency; with a RehaStim 2
 emulator's pulse log, the pulse trains per device channel; with ``--controller``, re-evaluated
-activations) into DIR (default: ``<stem>-report/`` beside the file) and prints a short summary.
+activations) and ``session.html`` (all of it on one self-contained page) into DIR (default:
+``<stem>-report/`` beside the file) and prints a short summary.
 The pulse log is ``--pulses LOG.csv``, or for a recording the one beside it
 (`fesloop.analysis.pulse_log.find_pulse_log`). See `fesloop.analysis.report` for what is
 measured and how.
@@ -82,4 +83,5 @@ def format_report(report: dict) -> str:
         lines.append(f"  re-evaluated {r['controller']} ({r['reference_source']}): RMS difference {diffs}")
     lines.append(f"  report: {report['json']}")
     lines.append(f"  figures: {', '.join(report['figures'].values())}")
+    lines.append(f"  page: {report['page']} (open it in a browser)")
     return "\n".join(lines)
