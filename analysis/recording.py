@@ -33,6 +33,7 @@ from mcap.records import Attachment, Metadata
 
 from fesloop.errors import UserError
 from fesloop.nodes.recording import parse_json
+from fesloop.progress import step
 
 __all__ = ["Entry", "Session", "read_session", "open_recording", "MCAP_MAGIC"]
 
@@ -172,7 +173,9 @@ def _collect(messages, session: Session) -> None:
     by_channel = sinks.by_channel
     parse = parse_json
     undecodable = session.undecodable
-    for schema, channel, message in messages:
+    for count, (schema, channel, message) in enumerate(messages):
+        if not count & 0x3FFF:  # every 16k messages: a long session's reading shows progress
+            step("reading the recording: messages", done=count)
         sink = by_channel.get(message.channel_id)
         if sink is None:
             sink = sinks.open(schema, channel)

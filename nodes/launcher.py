@@ -96,7 +96,12 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
             progress("  nodes: " + ", ".join(f"{name} {endpoints[name]}" for name in names))
             plant = processes["plant"]
             next_progress_s = 0.0
+            started_s, said_waiting = time.monotonic(), False
             while plant.poll() is None:
+                if not said_waiting and result.plant_diagnostics is None and time.monotonic() - started_s > 3.0:
+                    progress("  waiting for the nodes to start (a first run compiles the leg model's integrator: "
+                             "about half a minute, cached after that)")
+                    said_waiting = True
                 failed = [n for n, p in processes.items() if n != "plant" and p.poll() is not None]
                 if failed:
                     progress(f"node {failed[0]} stopped early (exit {processes[failed[0]].returncode}); "

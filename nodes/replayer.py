@@ -323,8 +323,8 @@ class Replayer:
     def _progress_line(self, in_pass: int, elapsed_ns: int) -> str:
         total = len(self.plan.messages)
         pass_text = f" (pass {self.stats.passes + 1})" if self.loop else ""
-        return (f"replay: {self.stats.sent} messages sent{pass_text}, {in_pass}/{total} of this pass, "
-                f"{elapsed_ns / 1e9:.1f} s")
+        # ends in "(k/n)": fesloop.progress draws it as a bar on a terminal
+        return f"{self.stats.sent} messages sent{pass_text} in {elapsed_ns / 1e9:.1f} s ({in_pass}/{total})"
 
 
 def _wait_until(deadline_ns: int, stop: threading.Event) -> bool:

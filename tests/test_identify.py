@@ -30,6 +30,7 @@ from conftest import REPO, cli, run_cli
 from fesloop.analysis.identify import joint as J
 from fesloop.analysis.identify.drop import fit_drop, fit_second_order, second_order_response
 from fesloop.analysis.identify.isokinetic import fit_isokinetic
+from fesloop.progress import is_progress_line
 from fesloop.analysis.identify.pull import fit_pull
 from fesloop.errors import UserError
 from fesloop.leg import Trial, equations as eq, load_subject, parameter_vector, simulate
@@ -456,7 +457,7 @@ def test_bad_data_exits_2_with_one_line(bad_files, capsys, case):
     out, err = capsys.readouterr()
     assert code == 2, (code, out, err)
     assert "Traceback" not in err
-    lines = err.strip().splitlines()
+    lines = [line for line in err.strip().splitlines() if not is_progress_line(line)]  # a long fit's progress
     assert len(lines) == 1, err
     assert str(path) in lines[0], lines[0]
     for word in words:

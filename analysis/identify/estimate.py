@@ -19,6 +19,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from fesloop.progress import step
+
 __all__ = ["Estimate", "fit_least_squares", "make_estimate", "covariance_from_jacobian", "COLLINEAR"]
 
 COLLINEAR = 0.95
@@ -157,7 +159,7 @@ def fit_least_squares(residual: Callable[[np.ndarray], np.ndarray], x0: Sequence
     options.setdefault("ftol", 1e-12)
     options.setdefault("gtol", 1e-12)
     options.setdefault("max_nfev", 2000 * p)
-    result = optimize.least_squares(residual, x0, jac=jac, bounds=(lower, upper), **options)
+    result = optimize.least_squares(_counted(residual), x0, jac=jac, bounds=(lower, upper), **options)
     residuals = result.fun
     n = residuals.size
     covariance, _ = covariance_from_jacobian(result.jac, residuals)
@@ -167,6 +169,18 @@ def fit_least_squares(residual: Callable[[np.ndarray], np.ndarray], x0: Sequence
     return make_estimate(names, units, result.x, covariance, dof=dof, samples=n,
                          rms=float(np.sqrt(np.mean(residuals ** 2))), at_bound=at_bound,
                          residual_unit=residual_unit, fixed=fixed)
+
+
+def _counted(residual):
+    """`residual` reporting its evaluations to the command's progress display, if one is open."""
+    evaluations = 0
+
+    def counted(x):
+        nonlocal evaluations
+        evaluations += 1
+        step("least squares: model evaluations", done=evaluations)
+        return residual(x)
+    return counted
 
 
 def make_estimate(names, units, values, covariance, *, dof: int, samples: int, rms: float = float("nan"),

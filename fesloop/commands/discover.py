@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
-import time
 from pathlib import Path
 
 from fesloop.errors import UserError
@@ -60,12 +58,9 @@ def _writable(option: str, path: Path) -> None:
 
 
 def _progress(quiet: bool):
-    began = time.perf_counter()
+    from fesloop.progress import Progress
 
-    def show(message: str) -> None:
-        if not quiet:
-            print(f"[{time.perf_counter() - began:6.1f} s] {message}", file=sys.stderr, flush=True)
-    return show
+    return Progress("discover", quiet=quiet)  # a bar on a terminal, plain lines in a log
 
 
 def run(args: argparse.Namespace) -> int:
@@ -116,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
         report_path.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     except OSError as error:
         raise UserError(f"--report {report_path}: cannot write ({error.strerror})") from None
+    progress.close()
     _print_summary(report, discovery, report_path)
     return 0
 

@@ -20,6 +20,7 @@ import math
 from pathlib import Path
 
 from fesloop.errors import UserError
+from fesloop.progress import shown
 
 # the muscles of fesloop.leg.layout.MUSCLES, spelt out so that `--help` does not import the model
 _MUSCLES = ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor")
@@ -88,7 +89,8 @@ def run(args: argparse.Namespace) -> int:
 
     subject = load_subject(args.model)
     experiment = {"pull": _pull, "drop": _drop, "isokinetic": _isokinetic}[args.experiment]
-    fit, report, lines, plot = experiment(args, subject)
+    with shown(f"fit {args.experiment}"):
+        fit, report, lines, plot = experiment(args, subject)
     if args.out:
         from fesloop.leg.subject_file import default_subject_path, update_subject_text
 

@@ -26,6 +26,7 @@ from pathlib import Path
 
 from fesloop.errors import UserError
 from fesloop.nodes.endpoints import add_endpoint_arguments, endpoint_settings
+from fesloop.progress import shown
 
 __all__ = ["add_arguments", "run", "parse_rate"]
 
@@ -105,12 +106,13 @@ def run(args: argparse.Namespace) -> int:
             say(f"replay: {recording.path}: {len(plan.messages)} messages on "
                 f"{len({m.topic for m in plan.messages})} topics over {plan.span_s:.3f} s recorded, at {rate_text}"
                 f"{', looping' if args.loop else ''}, on {prefix or '(no prefix) '}{recording.namespace}/...")
-            replayer = Replayer(plan, bus.session, prefix=prefix, rate=rate, loop=args.loop, stop=stop,
-                                progress=say)
-            if not stop.is_set():
-                replayer.run()
-            else:
-                replayer.stats.interrupted = True
+            with shown("replay") as progress:
+                replayer = Replayer(plan, bus.session, prefix=prefix, rate=rate, loop=args.loop, stop=stop,
+                                    progress=progress)
+                if not stop.is_set():
+                    replayer.run()
+                else:
+                    replayer.stats.interrupted = True
     except NodeStartError as error:  # an endpoint Zenoh cannot listen on or parse: the user's to fix
         raise UserError(f"--listen {', '.join(listen)} / --connect {', '.join(connect) or '(none)'}: "
                         f"Zenoh cannot open the session ({error.reason})") from None

@@ -32,7 +32,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from fesloop.analysis.report import write_report
 
-    report = write_report(args.file, args.out, controller_config=args.controller, pulse_log=args.pulses)
+    from fesloop.progress import shown
+
+    with shown("report"):
+        report = write_report(args.file, args.out, controller_config=args.controller, pulse_log=args.pulses)
     print(format_report(report))
     return 0
 
