@@ -115,7 +115,7 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
             next_progress_s = 0.0
             started_s, said_waiting = time.monotonic(), False
             while plant.poll() is None:
-                if not said_waiting and result.plant_diagnostics is None and time.monotonic() - started_s > 3.0:
+                if not said_waiting and result.plant_diagnostics is None and time.monotonic() - started_s > 5.0:
                     progress("  waiting for the nodes to start (a first run compiles the leg model's integrator: "
                              "about half a minute, cached after that)")
                     said_waiting = True
