@@ -9,6 +9,10 @@ nothing: controller, stimulator (it drives every channel to zero on the way out)
 last. SIGINT/SIGTERM to the launcher stops the plant early and takes the same path, so the
 recording is always finished and the summary always printed.
 
+With ``live`` (``fesloop run --live``) it also starts the viewer node (`fesloop.nodes.viewer`)
+and prints ``live: ws://127.0.0.1:PORT`` once it serves; the session never waits for it, and
+goes on if it fails.
+
 While the session runs, the launcher reads the plant's 1 Hz diagnostics and prints a progress
 line at the first one (the loop is ticking) and then every `PROGRESS_PERIOD_S`.
 """
@@ -36,6 +40,7 @@ __all__ = ["Launch", "launch", "say"]
 
 STOP_TIMEOUT_S = 15.0
 PROGRESS_PERIOD_S = 10.0
+VIEWER_START_TIMEOUT_S = 30.0
 
 
 def say(text: str) -> None:
@@ -55,19 +60,22 @@ class Launch:
     plant_diagnostics: dict | None = None  # the last diagnostics the plant published (its final one)
 
 
-def _node_command(name: str, config: SessionConfig, listen: str, connect: list[str]) -> list[str]:
+def _node_command(name: str, config: SessionConfig, listen: str, connect: list[str], extra=()) -> list[str]:
     settings = ZenohSettings(listen=(listen,), connect=tuple(connect), gossip=False)
     return [sys.executable, "-m", "fesloop.cli", "node", name, "--config", str(config.path),
-            *endpoint_arguments(settings)]
+            *endpoint_arguments(settings), *extra]
 
 
-def launch(config_path: str | Path, *, progress=say) -> Launch:
+def launch(config_path: str | Path, *, progress=say, live: bool = False) -> Launch:
+    """live: also start the viewer (first, so every node links to it), serving Foxglove on a
+    free loopback port, and print ``live: ws://127.0.0.1:PORT`` once it listens."""
     config = load_session(config_path)
-    names = [n for n in START_ORDER if n != "recorder" or config.recorder.enabled]
+    names = ["viewer"] * live + [n for n in START_ORDER if n != "recorder" or config.recorder.enabled]
     # A fixed full mesh: every node listens on its own port and connects to the hub and to every
     # node started before it. With gossip, two peers could dial each other at once and Zenoh
     # replaced one link with the other mid-session, losing a second of messages on it.
-    hub, *node_endpoints = (f"tcp/127.0.0.1:{port}" for port in free_ports(1 + len(names)))
+    hub, *node_endpoints = (f"tcp/127.0.0.1:{port}" for port in free_ports(1 + len(names) + live))
+    extra = {"viewer": ["--port", node_endpoints.pop().rsplit(":", 1)[1]]} if live else {}
     endpoints = dict(zip(names, node_endpoints))
     result = Launch(config=config)
     stop_requested = threading.Event()
@@ -89,15 +97,18 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
             for index, name in enumerate(names):
                 connect = [hub] + [endpoints[earlier] for earlier in names[:index]]
                 processes[name] = subprocess.Popen(
-                    _node_command(name, config, endpoints[name], connect), stdout=subprocess.PIPE, stderr=None,
+                    _node_command(name, config, endpoints[name], connect, extra.get(name, ())),
+                    stdout=subprocess.PIPE, stderr=None,
                     text=True, start_new_session=True)  # Ctrl-C reaches the launcher only; it stops them in order
                 readers[name] = _collect_output(processes[name], result.stdout, name)
             progress(f"session {config.name}: {config.mode} at {config.rate_hz:g} Hz for {config.duration_s:g} s")
             progress("  nodes: " + ", ".join(f"{name} {endpoints[name]}" for name in names))
+            if live:
+                _announce_viewer(bus, processes["viewer"], extra["viewer"][1], progress)
             plant = processes["plant"]
             next_progress_s = 0.0
             while plant.poll() is None:
-                failed = [n for n, p in processes.items() if n != "plant" and p.poll() is not None]
+                failed = [n for n, p in processes.items() if n not in ("plant", "viewer") and p.poll() is not None]
                 if failed:
                     progress(f"node {failed[0]} stopped early (exit {processes[failed[0]].returncode}); "
                              "ending the session")
@@ -116,7 +127,7 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
             time.sleep(0.2)  # let the last answers and diagnostics reach the recorder
             while (inbound := bus.inbox.get(0)) is not None:  # the plant's final diagnostics
                 result.plant_diagnostics = _plant_diagnostics(inbound) or result.plant_diagnostics
-            for name in ("controller", "stimulator", "recorder"):
+            for name in ("controller", "stimulator", "recorder", "viewer"):
                 if name in processes:
                     _stop(processes[name])
                     _wait(processes[name])
@@ -136,6 +147,16 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
             result.recording = Path(line.removeprefix("recording: ").strip())
             break
     return result
+
+
+def _announce_viewer(bus: NodeBus, viewer: subprocess.Popen, port: str, progress) -> None:
+    """Print the viewer's URL once its token shows that it serves (or say that it did not start)."""
+    deadline = time.monotonic() + VIEWER_START_TIMEOUT_S
+    while viewer.poll() is None and time.monotonic() < deadline:
+        if not bus.wait_for_nodes(("viewer",), timeout_s=0.5):
+            progress(f"live: ws://127.0.0.1:{port}")
+            return
+    progress("  viewer: not serving (see its messages above); the session goes on without it")
 
 
 def _plant_diagnostics(inbound) -> dict | None:

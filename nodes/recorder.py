@@ -11,7 +11,8 @@ that never arrived, from the senders' seq gaps; ``rejected`` = 0 (an undecodable
 recorded raw, never dropped); ``period`` = time between the loop's wake-ups (a stall shows as
 ``max_us``); ``counters``: ``written``, ``undecodable``, ``unstamped``, ``missing``,
 ``out_of_order`` in total and per topic (``written/joint_state``, ...), ``max_backlog`` (the
-most samples found waiting at one look, at most `BATCH`) and ``flushes``.
+most samples found waiting at one look, at most `BATCH`) and ``flushes``. From the joint states,
+the stimulation and the reference it also records the leg for Foxglove's 3D panel (`scene_taps`).
 
 Stopping (SIGINT/SIGTERM, or `stop` set by an in-process caller) loses nothing that reached
 the recorder: it keeps receiving until the bus has been quiet for ``LINGER_QUIET_S`` (at most
@@ -61,9 +62,12 @@ class Recorder:
     `run_recorder` so a test or a launcher can drive it.
     """
 
-    def __init__(self, writer: SessionWriter, bus: NodeBus):
+    def __init__(self, writer: SessionWriter, bus: NodeBus, taps: dict | None = None):
         self.writer = writer
         self.bus = bus
+        # topic (relative) -> called with (topic, payload, receive_ns) after each sample of it is
+        # written: the leg drawn for Foxglove (`scene_taps`)
+        self.taps = taps or {}
         self.skipped = 0  # samples on liveliness keys, never recorded
         self.taken = 0  # samples taken from the bus
         self.max_backlog = 0  # the most samples found waiting at one look
@@ -90,6 +94,7 @@ class Recorder:
             self.max_backlog = len(batch)
         names = self._names
         add = self.writer.add
+        taps = self.taps
         for topic, payload, receive_ns in batch:
             name = names.get(topic, "")
             if name == "":
@@ -98,6 +103,9 @@ class Recorder:
                 self.skipped += 1
             else:
                 add(name, payload, receive_ns)
+                tap = taps.get(topic)
+                if tap is not None:
+                    tap(topic, payload, receive_ns)
         self.taken += len(batch)
         return len(batch)
 
@@ -181,7 +189,7 @@ def _record(config: SessionConfig, settings: RecorderSettings, stop: threading.E
         freeze_startup_heap()
         try:
             with bus:
-                recorder = Recorder(writer, bus)
+                recorder = Recorder(writer, bus, scene_taps(writer, config, out))
                 while not stop.is_set():
                     recorder.service()
                 # Linger: what the other nodes sent on their way out is still arriving. Quiet
@@ -205,6 +213,27 @@ def _record(config: SessionConfig, settings: RecorderSettings, stop: threading.E
           file=out)
     print(f"recording: {path}", file=out, flush=True)
     return 0
+
+
+def scene_taps(writer: SessionWriter, config: SessionConfig, out=None) -> dict:
+    """The taps that also record the leg for Foxglove's 3D panel (`fesloop.nodes.scene`: the
+    ``frames`` and ``scene`` topics, at most 30 Hz of receive time, stamped with the receive time
+    of the joint state drawn). They carry Foxglove's messages, not ours: the writer counts them
+    as unstamped (no seq, no stamp_ns). No taps if the plant's subject does not load."""
+    from fesloop.nodes.scene import LegScene
+
+    try:
+        scene = LegScene(config.plant_subject())
+    except UserError as error:
+        print(f"recorder: no 3D scene recorded ({error})", file=out or sys.stdout, flush=True)
+        return {}
+    prefix = config.namespace + "/"
+
+    def tap(topic, payload, receive_ns):
+        for name, data in scene.take(topic, payload, receive_ns):
+            writer.add(prefix + name, data, receive_ns, receive_ns, scene.drawn)
+
+    return dict.fromkeys(LegScene.INPUTS, tap)
 
 
 def _install_signal_handlers(stop: threading.Event) -> dict:

@@ -67,11 +67,16 @@ class TopicSchema:
 
 
 def topic_schema(topic: str, namespace: str = "leg") -> TopicSchema | None:
-    """The schema of a topic (as on the bus, e.g. "leg/joint_state") from `fesloop.msgs`, or
-    None for a topic that carries no known message type."""
+    """The schema of a topic (as on the bus, e.g. "leg/joint_state") from `fesloop.msgs` (or
+    Foxglove's, for the scene topics of `fesloop.nodes.scene`), or None for a topic that carries
+    no known message type."""
     from fesloop.msgs.schema import SCHEMA_ENCODING, schema_bytes, schema_name
     from fesloop.msgs.topics import message_type
+    from fesloop.nodes.scene import foxglove_schema
 
+    foxglove = foxglove_schema(topic.removeprefix(namespace + "/")) if topic.startswith(namespace + "/") else None
+    if foxglove is not None:  # the leg in Foxglove's 3D panel (fesloop.nodes.scene): Foxglove's own schemas
+        return TopicSchema(*foxglove, SCHEMA_ENCODING, single_publisher=False)
     try:
         cls = message_type(topic, namespace)
     except (KeyError, ValueError):

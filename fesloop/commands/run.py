@@ -2,7 +2,8 @@
 
 Starts the nodes as processes on loopback Zenoh (see `fesloop.nodes.launcher`), records the
 session to MCAP, and prints ticks, tracking RMS per joint, late/missed counts, latency p50/p99
-and the recording's path. SIGINT/SIGTERM end the session early; the recording is still
+and the recording's path. With ``--live`` a viewer node serves the session to the Foxglove app
+while it runs (`fesloop.nodes.viewer`). SIGINT/SIGTERM end the session early; the recording is still
 finished and the summary still printed.
 """
 
@@ -19,20 +20,22 @@ from fesloop.errors import UserError
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("config", help="session config (TOML)")
     parser.add_argument("--json", help="also write the summary as JSON to this path")
+    parser.add_argument("--live", action="store_true",
+                        help="also serve the session to the Foxglove app (prints live: ws://127.0.0.1:PORT)")
 
 
 def run(args: argparse.Namespace) -> int:
-    summary = run_session(args.config, json_path=args.json)
+    summary = run_session(args.config, json_path=args.json, live=args.live)
     return 0 if summary.get("complete") or summary.get("interrupted") else 1
 
 
-def run_session(config_path, *, json_path=None, progress=None) -> dict:
+def run_session(config_path, *, json_path=None, progress=None, live=False) -> dict:
     from fesloop.analysis.recording import read_session
     from fesloop.analysis.summary import format_summary, session_summary, unrecorded_summary
     from fesloop.nodes.launcher import launch, say
 
     progress = progress or say
-    result = launch(config_path, progress=progress)
+    result = launch(config_path, progress=progress, live=live)
     failed = {name: code for name, code in result.exit_codes.items() if code not in (0, None)}
     config = result.config
     if result.recording is not None:
