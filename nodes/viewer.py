@@ -33,6 +33,7 @@ import sys
 import threading
 import time
 
+from fesloop.errors import UserError
 from fesloop.msgs.schema import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes, schema_name
 from fesloop.msgs.topics import TOPICS
 from fesloop.msgs.types import ControllerSwap, Diagnostics, EStop
@@ -111,16 +112,14 @@ def run_viewer(config: SessionConfig, port: int = DEFAULT_PORT, *, stop: threadi
     import foxglove
 
     out = out if out is not None else sys.stdout
-    stop = stop if stop is not None else stop_on_signals()
     context = foxglove.Context()
     view = LiveView(config, context)
     try:
         server = foxglove.start_server(name=f"fesloop {config.name}", host=HOST, port=port, context=context,
                                        message_backlog_size=BACKLOG)
     except RuntimeError as error:  # the SDK's bind error, e.g. the port is taken
-        from fesloop.errors import UserError
-
         raise UserError(f"viewer: cannot serve on {HOST}:{port} ({error}); choose another with --port") from None
+    stop = stop if stop is not None else stop_on_signals()
     bus = NodeBus(name=NODE_NAME, settings=config.zenoh, namespace=config.namespace, consults=STATE_TOPICS,
                   subscribes=EVENT_TOPICS)
     try:
