@@ -140,6 +140,6 @@ def run_viewer(config: SessionConfig, port: int = DEFAULT_PORT, *, stop: threadi
                 stop.wait(max(0.0, next_frame - time.monotonic()))
     finally:
         server.stop()
-    print(f"viewer: {view.forwarded} messages forwarded, {view.scene.drawn} frames of the leg drawn", file=out,
-          flush=True)
+    print(f"viewer: {view.forwarded} messages forwarded, {view.scene.drawn} frames of the leg drawn, "
+          f"{time.process_time():.2f} s CPU", file=out, flush=True)
     return 0

@@ -18,9 +18,7 @@ import math
 import queue
 import re
 import socket
-import struct
 import threading
-import time
 import types
 import typing
 
@@ -29,9 +27,8 @@ import pytest
 
 from fesloop.leg.layout import MUSCLES
 from fesloop.nodes import scene as S
+from foxglove_client import SUBPROTOCOLS  # tests/ is on the path (conftest)
 
-
-SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")  # the SDK's, and the older name of the same protocol
 SCENE_TOPICS = {"leg/scene": "foxglove.SceneUpdate", "leg/frames": "foxglove.FrameTransforms"}
 STAMP = 1_797_000_000_123_456_789
 
@@ -244,53 +241,17 @@ def test_the_layout_loads_through_the_schemas_foxglove_imports_it_with(repo):
 
 # --- a live session -----------------------------------------------------------------------------
 
-def _watch(urls: queue.Queue, seen: dict) -> None:
-    """A Foxglove client: connect to the URL the launcher prints, subscribe to every advertised
-    channel, keep every message until the server closes (or 60 s)."""
-    from websockets.exceptions import ConnectionClosed
-    from websockets.sync.client import connect
-
-    try:
-        url = urls.get(timeout=90)
-        with connect(url, subprotocols=list(SUBPROTOCOLS), open_timeout=10, max_size=None) as ws:
-            seen["subprotocol"] = ws.subprotocol
-            subscriptions = {}
-            deadline = time.monotonic() + 60
-            while time.monotonic() < deadline:
-                try:
-                    frame = ws.recv(timeout=1.0)
-                except TimeoutError:
-                    continue
-                except ConnectionClosed:
-                    break
-                if isinstance(frame, str):
-                    message = json.loads(frame)
-                    seen["ops"].append(message["op"])
-                    if message["op"] == "advertise":
-                        new = []
-                        for channel in message["channels"]:
-                            seen["channels"][channel["topic"]] = channel
-                            subscriptions[len(subscriptions)] = channel["topic"]
-                            new.append({"id": len(subscriptions) - 1, "channelId": channel["id"]})
-                        ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
-                else:
-                    opcode, subscription, log_time_ns = struct.unpack_from("<BIQ", frame)
-                    assert opcode == 1  # message data
-                    seen["messages"].setdefault(subscriptions[subscription], []).append((log_time_ns, frame[13:]))
-    except Exception as error:  # reported by the test, not lost in the thread
-        seen["error"] = repr(error)
-
-
 @pytest.fixture(scope="module")
 def live_session(tmp_path_factory):
     from fesloop.analysis.recording import read_session
     from fesloop.commands.run import run_session
+    from foxglove_client import new_seen, watch
     from session_configs import write_config
 
     config = write_config(tmp_path_factory.mktemp("live"), "live", mode="realtime", duration_s=4.0)
     urls: queue.Queue = queue.Queue()
-    seen = {"channels": {}, "messages": {}, "ops": []}
-    client = threading.Thread(target=_watch, args=(urls, seen), daemon=True)
+    seen = new_seen()
+    client = threading.Thread(target=watch, args=(urls, seen), daemon=True)
     client.start()
     lines = []
 
