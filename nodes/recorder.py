@@ -218,8 +218,7 @@ def _record(config: SessionConfig, settings: RecorderSettings, stop: threading.E
 def scene_taps(writer: SessionWriter, config: SessionConfig, out=None) -> dict:
     """The taps that also record the leg for Foxglove's 3D panel (`fesloop.nodes.scene`: the
     ``frames`` and ``scene`` topics, at most 30 Hz of receive time, stamped with the receive time
-    of the joint state drawn). They carry Foxglove's messages, not ours: the writer counts them
-    as unstamped (no seq, no stamp_ns). No taps if the plant's subject does not load."""
+    of the joint state drawn). No taps if the plant's subject does not load."""
     from fesloop.nodes.scene import LegScene
 
     try:
@@ -231,7 +230,7 @@ def scene_taps(writer: SessionWriter, config: SessionConfig, out=None) -> dict:
 
     def tap(topic, payload, receive_ns):
         for name, data in scene.take(topic, payload, receive_ns):
-            writer.add(prefix + name, data, receive_ns, receive_ns, scene.drawn)
+            writer.add(prefix + name, data, receive_ns)
 
     return dict.fromkeys(LegScene.INPUTS, tap)
 

@@ -76,7 +76,7 @@ def topic_schema(topic: str, namespace: str = "leg") -> TopicSchema | None:
 
     foxglove = foxglove_schema(topic.removeprefix(namespace + "/")) if topic.startswith(namespace + "/") else None
     if foxglove is not None:  # the leg in Foxglove's 3D panel (fesloop.nodes.scene): Foxglove's own schemas
-        return TopicSchema(*foxglove, SCHEMA_ENCODING, single_publisher=False)
+        return TopicSchema(*foxglove, SCHEMA_ENCODING, single_publisher=True)
     try:
         cls = message_type(topic, namespace)
     except (KeyError, ValueError):

@@ -18,7 +18,9 @@ Foxglove's own message types in Foxglove's JSON encoding, with Foxglove's JSON S
   (level 0) to red (level 1) by its stimulation level; and, when a reference is known, the
   reference pose as a translucent ghost (a line strip hip-knee-ankle-toe in ``pelvis``).
 
-`LegScene` keeps the newest joint state, reference and stimulation (their raw payloads: a
+`LegScene`'s payloads start with ``seq`` and ``stamp_ns``, as every fesloop message does (the
+recorder counts gaps and stores the stamp as publish time; Foxglove reads the fields it knows,
+and its schemas allow others), then Foxglove's message. It keeps the newest joint state, reference and stimulation (their raw payloads: a
 payload is decoded only when a frame is drawn) and draws at most once every ``period_ns`` of
 the clock it is given. The recorder gives it the receive times (the scene is then in step with
 the joint states in playback); the live viewer gives it its own frame times.
@@ -220,6 +222,8 @@ class LegScene:
                 reference = (target.hip.angle, target.knee.angle)
         except DecodeError:
             pass
+        stamp = {"seq": self.drawn, "stamp_ns": time_ns}
         self.drawn += 1
-        return [(FRAMES_TOPIC, _dumps(frame_transforms(self.subject, state.hip.angle, state.knee.angle, time_ns))),
-                (SCENE_TOPIC, _dumps(scene_update(self.subject, time_ns, levels, reference)))]
+        return [(FRAMES_TOPIC, _dumps(stamp | frame_transforms(self.subject, state.hip.angle, state.knee.angle,
+                                                               time_ns))),
+                (SCENE_TOPIC, _dumps(stamp | scene_update(self.subject, time_ns, levels, reference)))]

@@ -126,6 +126,7 @@ def test_the_scene_draws_the_newest_state_at_most_once_a_period(default_subject)
     assert [t for t, out in enumerate(drawn) if out] == [0, 10, 20]
     frames, update = (json.loads(payload) for _, payload in drawn[10])
     assert [topic for topic, _ in drawn[10]] == ["frames", "scene"]
+    assert all(payload.startswith(b'{"seq":1,"stamp_ns":100,') for _, payload in drawn[10])
     assert 2 * math.atan2(frames["transforms"][2]["rotation"]["y"], frames["transforms"][2]["rotation"]["w"]) == \
         pytest.approx(0.1)
     muscles = next(e for e in update["entities"] if e["id"] == "muscles")
@@ -311,6 +312,10 @@ def test_every_recorded_scene_message_is_foxglove_valid_and_shows_the_recorded_l
     states = {entry.log_time_ns: entry.data for entry in recording.topic("joint_state")}
     frames, updates = recording.topic("frames"), recording.topic("scene")
     assert len(frames) == len(updates) >= 0.2 * len(states)  # about 25 Hz of 100 Hz joint states
+    for entries in (frames, updates):  # stamped as our messages are: no gap, publish time = the drawn state's
+        assert [entry.data["seq"] for entry in entries] == list(range(len(entries)))
+        assert all(entry.publish_time_ns == entry.log_time_ns == entry.data["stamp_ns"] for entry in entries)
+    assert recording.metadata["session_end"]["unstamped"] == "0"
     for topic, entries in (("frames", frames), ("scene", updates)):
         validator = _validator(topic)
         for entry in entries:
