@@ -7,7 +7,7 @@ Each round runs the same realtime session twice, without the viewer and with it 
 in a thread of this process, as the Foxglove app would be), the order alternating between
 rounds so that a drift in the machine's load does not favour one side. Per session: late ticks
 (count and share), state-to-stimulation latency p50/p99 and the tick period's deviation p99
-(the plant's own figures), and with the viewer its CPU time (its own report) and the messages
+(the plant's own figures), and with the viewer its CPU time while serving (its own report) and the messages
 the client received. Prints each figure with the ratio with/without over the same rounds, and
 the machine's load average (the machine may be shared: read the ratios).
 
@@ -63,7 +63,7 @@ def session(config: Path, live: bool) -> dict:
         client.join(timeout=30)
         if "error" in seen:
             raise RuntimeError(f"the client failed: {seen['error']}")
-        match = re.search(r"viewer: (\d+) messages forwarded, (\d+) frames .*?([0-9.]+) s CPU",
+        match = re.search(r"viewer: (\d+) messages forwarded, (\d+) frames .*?([0-9.]+) s CPU serving",
                           result.stdout.get("viewer", ""))
         figures.update({"received": sum(map(len, seen["messages"].values())),
                         "viewer_cpu_s": float(match.group(3)) if match else None,
@@ -108,8 +108,8 @@ def main() -> int:
         print(f"  {key}: {with_:.1f} / {without:.1f} = {ratio}{share}")
     cpu = mean(r["viewer_cpu_s"] for r in runs[True])
     if cpu is not None:
-        print(f"  viewer CPU: {cpu:.2f} s per session of {args.seconds:g} s = {100 * cpu / args.seconds:.1f} % of a core "
-              f"(start-up included); the client received {mean(r['received'] for r in runs[True]):.0f} messages")
+        print(f"  viewer CPU while serving: {cpu:.2f} s per session of {args.seconds:g} s = "
+              f"{100 * cpu / args.seconds:.1f} % of a core; the client received {mean(r['received'] for r in runs[True]):.0f} messages")
     return 0
 
 

@@ -12,7 +12,9 @@ Foxglove's schemas), so `recordings/foxglove-layout.json` works live as in playb
 
 It must never slow the loop, so it reads the bus as a display needs it, not as a recorder does:
 
-- the state topics (`STATE_TOPICS`) are consulted (`NodeBus.consults`): Zenoh keeps only the
+- the state topics (`STATE_TOPICS`) are consulted (`NodeBus.consult`), and only while a client
+  watches them (or the leg drawn from them): a subscription costs each publisher of the loop a
+  send per sample, so with no client the viewer costs the loop nothing. Zenoh keeps only the
   newest sample of each in a ring of one, with no Python and no GIL per sample, and the viewer
   takes it once a frame (`FRAME_RATE_HZ`): newest wins. A viewer that stalls loses frames in its
   own process; Zenoh's receive thread never waits for it, so nobody's publisher does either
@@ -21,7 +23,7 @@ It must never slow the loop, so it reads the bus as a display needs it, not as a
   subscribed, and every message is forwarded;
 - each client has a queue of `BACKLOG` messages in the server; when a slow client's queue is
   full the oldest message is dropped for that client (the SDK's data-plane policy);
-- nothing is encoded or drawn for a topic that no client has subscribed to.
+- nothing is sent or drawn for a topic that no client has subscribed to.
 
 It publishes nothing on the bus and declares its liveliness token (``<namespace>/@node/viewer``)
 once the server is listening; nobody waits for it. SIGINT/SIGTERM stop it.
@@ -96,14 +98,20 @@ class LiveView:
                 self.scene.take(topic, payload, now_ns)
         if joint_state is not None and self.watched():
             for topic, payload in self.scene.take("joint_state", joint_state, now_ns):
-                channels[topic].log(payload, log_time=now_ns)
-                logged += 1
+                if channels[topic].has_sinks():
+                    channels[topic].log(payload, log_time=now_ns)
+                    logged += 1
         self.forwarded += logged
         return logged
 
     def watched(self) -> bool:
         """True if a client subscribed to the frames or the scene."""
         return any(channel.has_sinks() for channel in self._scene_channels)
+
+    def wanted(self) -> set[str]:
+        """The state topics some client watches, directly or through the leg drawn from them."""
+        topics = {topic for topic in STATE_TOPICS if self.channels[topic].has_sinks()}
+        return topics | set(LegScene.INPUTS) if self.watched() else topics
 
 
 def run_viewer(config: SessionConfig, port: int = DEFAULT_PORT, *, stop: threading.Event | None = None,
@@ -120,17 +128,24 @@ def run_viewer(config: SessionConfig, port: int = DEFAULT_PORT, *, stop: threadi
     except RuntimeError as error:  # the SDK's bind error, e.g. the port is taken
         raise UserError(f"viewer: cannot serve on {HOST}:{port} ({error}); choose another with --port") from None
     stop = stop if stop is not None else stop_on_signals()
-    bus = NodeBus(name=NODE_NAME, settings=config.zenoh, namespace=config.namespace, consults=STATE_TOPICS,
-                  subscribes=EVENT_TOPICS)
+    bus = NodeBus(name=NODE_NAME, settings=config.zenoh, namespace=config.namespace, subscribes=EVENT_TOPICS)
+    consulted: set[str] = set()
     try:
         with bus:
             print(f"live: ws://{HOST}:{server.port}", file=out, flush=True)
+            start_cpu_s = time.process_time()  # imports, the server, the bus
             period_s = 1.0 / FRAME_RATE_HZ
             next_frame = time.monotonic()
             while not stop.is_set():
                 samples = []
                 while (inbound := bus.inbox.get(0)) is not None:
                     samples.append((inbound.topic, inbound.payload))
+                wanted = view.wanted()
+                for topic in consulted - wanted:
+                    bus.stop_consulting(topic)
+                for topic in wanted - consulted:
+                    bus.consult(topic)
+                consulted = wanted
                 for topic in STATE_TOPICS:
                     payload = bus.latest(topic)
                     if payload is not None:
@@ -141,5 +156,5 @@ def run_viewer(config: SessionConfig, port: int = DEFAULT_PORT, *, stop: threadi
     finally:
         server.stop()
     print(f"viewer: {view.forwarded} messages forwarded, {view.scene.drawn} frames of the leg drawn, "
-          f"{time.process_time():.2f} s CPU", file=out, flush=True)
+          f"{time.process_time() - start_cpu_s:.2f} s CPU serving ({start_cpu_s:.2f} s starting)", file=out, flush=True)
     return 0

@@ -18,7 +18,9 @@ import math
 import queue
 import re
 import socket
+import struct
 import threading
+import time
 import types
 import typing
 
@@ -26,6 +28,7 @@ import jsonschema
 import pytest
 
 from fesloop.leg.layout import MUSCLES
+from fesloop.msgs.topics import TOPICS
 from fesloop.nodes import scene as S
 from foxglove_client import SUBPROTOCOLS  # tests/ is on the path (conftest)
 
@@ -132,6 +135,47 @@ def test_the_scene_draws_the_newest_state_at_most_once_a_period(default_subject)
     muscles = next(e for e in update["entities"] if e["id"] == "muscles")
     assert dict((m["key"], m["value"]) for m in muscles["metadata"])["knee_extensor"] == "0.800"
     assert leg.take("joint_state", b"not json", 1000) == []  # nothing to draw from a bad payload
+
+
+def test_the_viewer_reads_and_sends_only_what_a_client_watches(tmp_path, default_subject):
+    """LiveView with a real Foxglove server and client, no bus: with no client it wants no state
+    topic (no subscription, so no send by the loop's publishers); a client of the scene alone
+    gets the scene, drawn from the joint state and stimulation it did not subscribe to."""
+    import foxglove
+    from websockets.sync.client import connect
+
+    from fesloop.msgs.codec import encode
+    from fesloop.msgs.types import Joint, JointState
+    from fesloop.nodes.config import load_session
+    from fesloop.nodes.viewer import STATE_TOPICS, LiveView
+    from session_configs import write_config
+
+    context = foxglove.Context()
+    view = LiveView(load_session(write_config(tmp_path), check_parts=False), context, default_subject)
+    server = foxglove.start_server(port=0, context=context)
+    state = encode(JointState(seq=0, stamp_ns=1, tick=0, hip=Joint(angle=0.2, velocity=0.0),
+                              knee=Joint(angle=0.4, velocity=0.0)))
+    try:
+        assert view.wanted() == set() and view.forward([("joint_state", state)], STAMP) == 0
+        with connect(f"ws://127.0.0.1:{server.port}", subprotocols=list(SUBPROTOCOLS)) as ws:
+            channels = {}
+            while "leg/scene" not in channels:
+                message = json.loads(ws.recv(timeout=5))
+                channels.update({c["topic"]: c["id"] for c in message.get("channels", [])})
+            assert set(channels) == {f"leg/{topic}" for topic in (*TOPICS.values(), "frames", "scene")}
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 5, "channelId": channels["leg/scene"]}]}))
+            deadline = time.monotonic() + 5
+            while view.wanted() != {"joint_state", "stim", "reference"} and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert view.wanted() == {"joint_state", "stim", "reference"} and set(STATE_TOPICS) > view.wanted()
+            assert view.forward([("joint_state", state)], STAMP) == 1  # the scene only
+            frame = ws.recv(timeout=5)
+            assert struct.unpack_from("<BIQ", frame) == (1, 5, STAMP)
+            update = json.loads(frame[13:])
+            _validator("scene").validate(update)
+            assert update["seq"] == 0 and {e["id"] for e in update["entities"]} == {"thigh", "shank", "muscles"}
+    finally:
+        server.stop()
 
 
 # --- the layout ---------------------------------------------------------------------------------
