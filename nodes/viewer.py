@@ -61,7 +61,7 @@ class LiveView:
 
     `forward(samples, now_ns)` logs (topic relative to the namespace, payload) pairs with
     log time `now_ns` on the channels that have a subscriber, and the leg (frames and scene)
-    when the scene is watched. Split from `run_viewer` so that a test or a benchmark drives it.
+    when the scene is watched. Split from `run_viewer` so that a test drives it with a server and a client of its own.
     """
 
     def __init__(self, config: SessionConfig, context, subject=None):
