@@ -7,8 +7,9 @@ Each round runs the same realtime session twice, without the viewer and with it 
 in a thread of this process, as the Foxglove app would be), the order alternating between
 rounds so that a drift in the machine's load does not favour one side. Per session: late ticks
 (count and share), state-to-stimulation latency p50/p99 and the tick period's deviation p99
-(the plant's own figures), and with the viewer its CPU time while serving (its own report) and the messages
-the client received. Prints each figure with the ratio with/without over the same rounds, and
+(the plant's own figures), the CPU time per tick of each node over the plant's loop (from
+/proc, node_cpu.py: on a shared machine the steadier figure), and with the viewer its CPU time
+while serving (its own report) and the messages the client received. Prints each figure with the ratio with/without over the same rounds, and
 the machine's load average (the machine may be shared: read the ratios).
 
 Measured here (2 shared cores, load 6-8 from other work, 500 Hz, 15 s, 2 rounds): see the
@@ -28,6 +29,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_loop import plant_loop  # noqa: E402 - the benchmarks folder is no package
+from node_cpu import NodeCpu  # noqa: E402
 from foxglove_client import new_seen, watch  # noqa: E402 - the tests' client, as the app connects
 from session_configs import write_config  # noqa: E402
 
@@ -54,11 +58,14 @@ def session(config: Path, live: bool) -> dict:
         if line.startswith("live: "):
             urls.put(line.removeprefix("live: "))
 
-    result = launch(config, progress=progress, live=live)
+    with NodeCpu(os.getpid()) as cpu:  # the launcher runs in this process: the nodes are our children
+        result = launch(config, progress=progress, live=live)
+    ticks, loop_s, start = plant_loop(result)
     summary = session_summary(read_session(result.recording))
     figures = {"ticks": summary["ticks"], "late": summary["late"], "missed": summary["missed"],
                "latency_p50_us": summary["latency_us"]["p50"], "latency_p99_us": summary["latency_us"]["p99"],
-               "period_deviation_p99_us": summary["period_deviation_us"]["p99"], "load": load()}
+               "period_deviation_p99_us": summary["period_deviation_us"]["p99"], "load": load(),
+               "cpu_us_per_tick": {} if start is None else cpu.per_tick_us(start, start + loop_s, ticks - 1)}
     if client is not None:
         client.join(timeout=30)
         if "error" in seen:
@@ -106,6 +113,12 @@ def main() -> int:
             ticks = mean(r["ticks"] for r in runs[True] + runs[False])
             share = f" ({100 * with_ / ticks:.3f} % vs {100 * without / ticks:.3f} % of ticks)"
         print(f"  {key}: {with_:.1f} / {without:.1f} = {ratio}{share}")
+    for node in ("plant", "controller", "stimulator", "recorder", "viewer"):
+        with_ = mean(r["cpu_us_per_tick"].get(node) for r in runs[True])
+        without = mean(r["cpu_us_per_tick"].get(node) for r in runs[False])
+        if with_ is not None:
+            ratio = f" = {with_ / without:.2f}x" if without else ""
+            print(f"  CPU per tick, {node}: {with_:.1f} / {'-' if without is None else f'{without:.1f}'} us{ratio}")
     cpu = mean(r["viewer_cpu_s"] for r in runs[True])
     if cpu is not None:
         print(f"  viewer CPU while serving: {cpu:.2f} s per session of {args.seconds:g} s = "

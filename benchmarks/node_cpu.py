@@ -89,7 +89,7 @@ class NodeCpu:
         next_discovery = 0.0
         while not self._done.is_set():
             now = time.monotonic()
-            if now >= next_discovery and len(self._pids) < 4:  # the nodes start one after another
+            if now >= next_discovery and len(self._pids) < 5:  # the nodes start one after another (5 with a viewer)
                 self._discover()
                 next_discovery = now + 0.25
             row = {}
@@ -124,4 +124,4 @@ class NodeCpu:
                 for name in names}
 
 
-_ORDER = {"plant": 0, "controller": 1, "stimulator": 2, "recorder": 3}
+_ORDER = {"plant": 0, "controller": 1, "stimulator": 2, "recorder": 3, "viewer": 4}
