@@ -17,7 +17,7 @@ from fesloop.errors import EXIT_USER_ERROR, UserError
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("demo", "run the shipped 10 s demo session, record it and draw a figure"),
     "run": ("run", "run a session: start the nodes on loopback Zenoh, record, summarise"),
-    "node": ("node", "run one node alone (plant, controller, stimulator, recorder)"),
+    "node": ("node", "run one node alone (plant, controller, stimulator, recorder, viewer)"),
     "swap": ("swap", "swap the controller of a running session, without a bump"),
     "simulate": ("simulate", "drive a subject model with a trial's inputs, offline"),
     "fit": ("fit", "fit a subject's passive and muscle parameters from pull, drop or isokinetic tests"),
