@@ -12,8 +12,13 @@ rounds so that a drift in the machine's load does not favour one side. Per sessi
 while serving (its own report) and the messages the client received. Prints each figure with the ratio with/without over the same rounds, and
 the machine's load average (the machine may be shared: read the ratios).
 
-Measured here (2 shared cores, load 6-8 from other work, 500 Hz, 15 s, 2 rounds): see the
-commit that added this file, or run it.
+Measured here (2 cores shared with other helpers' sessions, load 13-17, SCHED_FIFO 50, 500 Hz,
+15 s, 3 rounds): late ticks with / without the viewer 66 / 59 = 1.12x (0.89 % vs 0.79 % of
+ticks), latency p50 0.90x, p99 1.08x, period deviation p99 1.38x; CPU per tick of the loop's
+nodes with / without: plant 0.95x, controller 0.87x, stimulator 0.86x (no cost seen); the
+viewer 137 us a tick (7 % of a core) while a client watches every topic. Earlier runs of the
+same code gave late 1.33x (2 rounds), 1.50x and 2.44x: at this load, one stall of a few ms in a
+session moves its late count by tens, so read several runs.
 """
 
 from __future__ import annotations
