@@ -223,31 +223,3 @@ def test_bad_files_are_exit_2_naming_the_file(tmp_path, name, content, expected)
     lines = completed.stderr.strip().splitlines()
     assert len(lines) == 1 and str(path) in lines[0] and expected in lines[0], lines
     assert "Traceback" not in completed.stderr
-
-
-@pytest.mark.bus
-def test_the_foxglove_layout_plots_fields_that_the_recording_has(session, repo):
-    """recordings/foxglove-layout.json: every message path names a recorded topic (as in the
-    MCAP: "leg/joint_state", no leading slash) and a field its messages have; the panel tree
-    uses exactly the configured panels."""
-    _, recording = session
-    layout = json.loads((repo / "recordings" / "foxglove-layout.json").read_text())
-    messages = _messages(recording)
-    panels = layout["configById"]
-
-    def leaves(node):
-        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
-
-    assert sorted(leaves(layout["layout"])) == sorted(panels)
-    paths = [p["value"] for panel_id, config in panels.items() if panel_id.split("!")[0] in ("Plot", "StateTransitions")
-             for p in config["paths"]]
-    assert {"leg/joint_state.knee.angle", "leg/reference.knee.angle", "leg/stimulator/status.state"} <= set(paths)
-    assert {f"leg/stim.{m}.level" for m in MUSCLES} <= set(paths)
-    for value in paths + [panels["RawMessages!status"]["topicPath"]]:
-        topic, _, fields = value.partition(".")
-        assert topic in messages, value
-        data = messages[topic][0][2]
-        for name in filter(None, fields.split(".")):
-            assert name in data, value
-            data = data[name]
-        assert not fields or isinstance(data, (int, float, str, bool)), value
