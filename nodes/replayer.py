@@ -50,6 +50,7 @@ from typing import Callable, Iterable, NamedTuple
 import numpy as np
 
 from fesloop.errors import UserError
+from fesloop.nodes.scene import FRAMES_TOPIC, SCENE_TOPIC
 
 __all__ = ["Recorded", "Recording", "ReplayPlan", "ReplayStats", "Replayer", "load_recording", "plan_replay",
            "output_key", "normalise_prefix", "NODE_NAME", "SPIN_S", "DEFAULT_PREFIX"]
@@ -160,7 +161,8 @@ class ReplayPlan:
 
 def plan_replay(recording: Recording, *, topics: Iterable[str] | None = None, start_s: float = 0.0,
                 end_s: float | None = None) -> ReplayPlan:
-    """Select the messages of `topics` (relative names, or full ones; None: all) recorded in
+    """Select the messages of `topics` (relative names, or full ones; None: all but the drawn
+    scene, which a recorder of the replay draws again from the joint states) recorded in
     [first + start_s, first + end_s] (s from the recording's first message; end None: to the end)."""
     if not (math.isfinite(start_s) and start_s >= 0):
         raise UserError(f"--start {start_s!r}: expected a time >= 0 s from the first message")
@@ -168,7 +170,7 @@ def plan_replay(recording: Recording, *, topics: Iterable[str] | None = None, st
         raise UserError(f"--end {end_s!r}: expected a time after --start ({start_s:g} s)")
     available = {recording.relative(topic): topic for topic in recording.topics}
     if topics is None:
-        wanted = set(available.values())
+        wanted = {full for relative, full in available.items() if relative not in (FRAMES_TOPIC, SCENE_TOPIC)}
     else:
         wanted = set()
         for name in topics:

@@ -63,7 +63,11 @@ def _endpoint(process: subprocess.Popen) -> str:
 
 
 def test_replay_into_a_fresh_recorder_reproduces_every_message_at_its_timing(recording, tmp_path):
-    original = _read(recording)
+    recorded = _read(recording)
+    # the drawn scene is not replayed: the new recorder draws its own from the replayed joint states
+    drawn = {"leg/scene", "leg/frames"}
+    original = [message for message in recorded if message[0] not in drawn]
+    assert len(original) < len(recorded)
     # the recorder's session: the same test config, recording everything under replay/leg
     text = write_config(tmp_path, "replayed", mode="lockstep").read_text()
     recorder_config = tmp_path / "replayed.toml"
@@ -105,6 +109,7 @@ def test_replay_into_a_fresh_recorder_reproduces_every_message_at_its_timing(rec
         pairs += [(a[0], b[0]) for a, b in zip(sent, received)]
     assert len(pairs) == len(original)
     assert not any(t.startswith("leg/") for t, _, _ in replayed)  # nothing leaked onto the live keys
+    assert {t for t, _, _ in replayed} >= {f"replay/{topic}" for topic in drawn}  # drawn anew, once
 
     pairs.sort()
     sent_times = np.array([p[0] for p in pairs], dtype=float)
