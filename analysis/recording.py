@@ -109,8 +109,11 @@ def open_recording(path: Path):
         raise UserError(f"{path}: is a directory, not an MCAP recording") from None
     except OSError as error:
         raise UserError(f"{path}: cannot read ({error.strerror or error})") from None
-    if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+    start = stream.read(len(MCAP_MAGIC))
+    if start != MCAP_MAGIC:
         stream.close()
+        if not start:
+            raise UserError(f"{path}: is empty (0 bytes), not an MCAP file")
         raise UserError(f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)")
     stream.seek(0)
     return stream

@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "emulate": ("emulate", "emulate a stimulator (RehaStim 2) on a pseudo-terminal, logging its pulse trains"),
     "replay": ("replay", "publish a recorded session back on Zenoh at its recorded timing"),
     "report": ("report", "metrics (JSON) and figures (PNG) of a recorded session or a CSV trial"),
+    "recover": ("recover", "rewrite a truncated recording (its recorder was killed) as a complete, indexed MCAP file"),
     "animate": ("animate", "a stick-figure animation (GIF/MP4) of a recorded session or a CSV trial"),
     "tune": ("tune", "linearise the plant and propose PID gains (python-control)"),
     "discover": ("discover", "find the effect a subject model is missing from measured trials, add it, show the gap"),

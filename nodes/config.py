@@ -15,7 +15,7 @@
     [controller]   type = "pid" | "package.module:Class" | ..., and its parameters
     [reference]    [reference.hip], [reference.knee]: see fesloop.controllers.reference
     [stimulator]   backend = "sim", and the stimulator's calibration and limits
-    [recorder]     enabled, directory, chunk_size_bytes, flush_s
+    [recorder]     enabled, required, directory, chunk_size_bytes, flush_s
     [zenoh]        listen, connect (lists of endpoints), config_file (a JSON5 Zenoh config),
                    gossip (find the other peers through the first one reached; default true)
 
@@ -78,9 +78,16 @@ class RecorderTable(Table, frozen=True):
     """[recorder]"""
 
     enabled: bool = True
+    # Losing the recorder ends the session (stimulation to zero first) unless this is false. On by
+    # default: a session that stimulates a person must be explainable afterwards, and a flight
+    # recorder that may stop unnoticed is no recorder; false keeps a session going unrecorded
+    # (the launcher says when the recording stopped), a choice to make deliberately.
+    required: bool = True
     directory: str = "recordings"   # relative to the config file if given, else to the working directory
     chunk_size_bytes: integer(ge=1024, unit="bytes") = 256 * 1024
-    flush_s: number(ge=0.01, le=10, unit="s") = 1.0
+    # A killed recorder loses at most this much (every complete chunk is readable): 0.5 s keeps
+    # "at most about a second" on a loaded machine; more often costs compression (per chunk).
+    flush_s: number(ge=0.01, le=10, unit="s") = 0.5
 
 
 @dataclass(frozen=True)
@@ -91,6 +98,7 @@ class RecorderSettings:
     directory: Path
     chunk_size_bytes: int
     flush_s: float
+    required: bool = True  # the session ends if the recorder is lost
 
 
 Endpoint = Annotated[str, Meta(pattern="/", extra={"expected": "a Zenoh endpoint, e.g. tcp/127.0.0.1:7447"})]
@@ -218,7 +226,8 @@ def load_session(path: str | Path, *, check_parts: bool = True) -> SessionConfig
     if not directory.is_absolute():
         directory = (base if "directory" in data.get("recorder", {}) else Path.cwd()) / directory
     recorder = RecorderSettings(enabled=top.recorder.enabled, directory=directory,
-                                chunk_size_bytes=top.recorder.chunk_size_bytes, flush_s=top.recorder.flush_s)
+                                chunk_size_bytes=top.recorder.chunk_size_bytes, flush_s=top.recorder.flush_s,
+                                required=top.recorder.required)
     z = top.zenoh
     zenoh_settings = ZenohSettings(listen=_endpoints(z.listen), connect=_endpoints(z.connect),
                                    config_file=_resolve(base, z.config_file) if z.config_file else None,

@@ -11,6 +11,14 @@ recording is always finished and the summary always printed.
 
 While the session runs, the launcher reads the plant's 1 Hz diagnostics and prints a progress
 line at the first one (the loop is ticking) and then every `PROGRESS_PERIOD_S`.
+
+Before any process starts, the recordings directory must take the session's recording
+(`check_recording_space`). If the recorder is lost during the session (`RecorderWatch`: killed,
+ended by a write error, frozen, silent), the launcher says so and when; with ``[recorder]
+required = true`` (the default) it ends the session safely (controller first, so that the
+stimulator goes to zero, then the stimulator, then the plant) and `Launch.recorder_loss` tells
+the caller to exit non-zero; with ``required = false`` the session goes on. Either way, once
+the recorder has stopped, one line says what its file holds (`describe_recording`).
 """
 
 from __future__ import annotations
@@ -30,12 +38,18 @@ from fesloop.nodes.bus import NodeBus, ZenohSettings, free_ports
 from fesloop.nodes.config import SessionConfig, load_session
 from fesloop.nodes.endpoints import endpoint_arguments
 from fesloop.nodes.node import START_ORDER
+from fesloop.nodes.recorder import RECORDING_DONE, RECORDING_TO
+from fesloop.nodes.recorder_watch import RecorderLoss, RecorderWatch, describe_recording
+from fesloop.nodes.recording import check_recording_space, estimated_size_bytes
 from fesloop.nodes.scheduling import realtime_permitted
 
 __all__ = ["Launch", "launch", "say"]
 
 STOP_TIMEOUT_S = 15.0
 PROGRESS_PERIOD_S = 10.0
+# Ending a session whose recorder is lost: commands stop first, so the stimulator's output goes
+# to zero (its watchdog, then its own zero on the way out) while the plant still runs.
+SAFE_STOP_ORDER = ("controller", "stimulator")
 
 
 def say(text: str) -> None:
@@ -53,6 +67,7 @@ class Launch:
     interrupted: bool = False
     stdout: dict[str, str] = field(default_factory=dict)
     plant_diagnostics: dict | None = None  # the last diagnostics the plant published (its final one)
+    recorder_loss: RecorderLoss | None = None  # the recorder was lost while the session ran
 
 
 def _node_command(name: str, config: SessionConfig, listen: str, connect: list[str]) -> list[str]:
@@ -63,6 +78,8 @@ def _node_command(name: str, config: SessionConfig, listen: str, connect: list[s
 
 def launch(config_path: str | Path, *, progress=say) -> Launch:
     config = load_session(config_path)
+    if config.recorder.enabled:
+        check_recording_space(config.recorder.directory, estimated_size_bytes(config.ticks))
     names = [n for n in START_ORDER if n != "recorder" or config.recorder.enabled]
     # A fixed full mesh: every node listens on its own port and connects to the hub and to every
     # node started before it. With gossip, two peers could dial each other at once and Zenoh
@@ -95,10 +112,13 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
             progress(f"session {config.name}: {config.mode} at {config.rate_hz:g} Hz for {config.duration_s:g} s")
             progress("  nodes: " + ", ".join(f"{name} {endpoints[name]}" for name in names))
             plant = processes["plant"]
+            watch = RecorderWatch(processes["recorder"], config.rate_hz) if "recorder" in processes else None
             next_progress_s = 0.0
             while plant.poll() is None:
-                failed = [n for n, p in processes.items() if n != "plant" and p.poll() is not None]
-                if failed:
+                if watch is not None and _recorder_lost(watch, config, result, processes, progress):
+                    stop_requested.set()
+                failed = [n for n, p in processes.items() if n not in ("plant", "recorder") and p.poll() is not None]
+                if failed and not stop_requested.is_set():
                     progress(f"node {failed[0]} stopped early (exit {processes[failed[0]].returncode}); "
                              "ending the session")
                     stop_requested.set()
@@ -106,6 +126,8 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
                     _stop(plant)
                     break
                 inbound = bus.inbox.get(timeout_s=0.05)
+                if watch is not None:
+                    watch.heard(inbound)
                 diagnostics = _plant_diagnostics(inbound)
                 if diagnostics is not None:
                     result.plant_diagnostics = diagnostics
@@ -130,12 +152,47 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     result.exit_codes = {name: process.returncode for name, process in processes.items()}
-    recorder_output = result.stdout.get("recorder", "")
-    for line in reversed(recorder_output.splitlines()):
-        if line.startswith("recording: "):
-            result.recording = Path(line.removeprefix("recording: ").strip())
-            break
+    result.recording, finished = _recording_of(result.stdout.get("recorder", ""))
+    if result.recording is not None and (result.recorder_loss is not None or not finished):
+        progress(describe_recording(result.recording, config.rate_hz, result.recorder_loss))
     return result
+
+
+def _recorder_lost(watch: RecorderWatch, config: SessionConfig, result: Launch, processes: dict, progress) -> bool:
+    """Look at the recorder; True if it has just been found lost and the session must end
+    ([recorder] required). The commands stop here, before the plant, in `SAFE_STOP_ORDER`."""
+    loss = watch.check()
+    if loss is None:
+        return False
+    result.recorder_loss = loss
+    # A frozen or silent recorder is asked to finish its file now (SIGTERM, SIGCONT): it then
+    # keeps what it still holds, and its listening port stops answering. A frozen listener
+    # held every node that had connected to it for 6-9 s in its Zenoh close (a reconnection
+    # waiting for a handshake), at the end of the session.
+    _stop(watch.process)
+    if not config.recorder.required:
+        progress(f"recorder lost {loss.when()}: {loss.reason}; the recording stops about there, the session goes "
+                 "on ([recorder] required = false)")
+        return False
+    progress(f"recorder lost {loss.when()}: {loss.reason}; ending the session ([recorder] required = true): "
+             "controller, stimulator (to zero), plant")
+    for name in SAFE_STOP_ORDER:
+        if name in processes:
+            _stop(processes[name])
+            _wait(processes[name])
+    return True
+
+
+def _recording_of(recorder_output: str) -> tuple[Path | None, bool]:
+    """The recorder's file from its standard output, and whether it finished it (its last
+    line); the file it started (its first line) if it did not."""
+    started = None
+    for line in recorder_output.splitlines():
+        if line.startswith(RECORDING_DONE):
+            return Path(line.removeprefix(RECORDING_DONE).strip()), True
+        if started is None and line.startswith(RECORDING_TO):
+            started = Path(line.removeprefix(RECORDING_TO).strip())
+    return started, False
 
 
 def _plant_diagnostics(inbound) -> dict | None:
@@ -173,6 +230,7 @@ def _stop(process: subprocess.Popen) -> None:
     if process.poll() is None:
         try:
             os.kill(process.pid, signal.SIGTERM)
+            os.kill(process.pid, signal.SIGCONT)  # a frozen node acts on the SIGTERM (a recorder finishes its file)
         except ProcessLookupError:
             pass
 

@@ -18,7 +18,13 @@ the recorder: it keeps receiving until the bus has been quiet for ``LINGER_QUIET
 ``LINGER_MAX_S``) so that what other nodes sent on their way out (the stimulator's last zero
 output, the final diagnostics) still arrives, writes everything that arrived, undeclares its
 subscription, finishes the file and prints ``recording: <path>`` as the last line of its
-standard output.
+standard output. It prints ``recording to: <path>`` as soon as the file exists, so that whoever
+started it knows the file even if it is killed.
+
+Before it opens the file it checks that the directory takes it (`check_recording_space`). A
+write error during the session (disk full, I/O error) ends the recorder at once with exit
+status `EXIT_WRITE_ERROR` and one line on standard error naming the file and the reason; the
+file keeps every chunk written before the error (``fesloop recover`` makes it complete).
 """
 
 from __future__ import annotations
@@ -34,12 +40,15 @@ from fesloop.errors import EXIT_USER_ERROR, UserError
 from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import RecorderSettings, SessionConfig, load_session
 from fesloop.nodes.lifecycle import freeze_startup_heap
-from fesloop.nodes.recording import SessionWriter
+from fesloop.nodes.recording import RecordingWriteError, SessionWriter, check_recording_space, estimated_size_bytes
 
 __all__ = ["run_recorder", "Recorder", "NODE_NAME", "LINGER_QUIET_S", "LINGER_MAX_S", "DIAGNOSTICS_PERIOD_S",
-           "DRAIN_PERIOD_S"]
+           "DRAIN_PERIOD_S", "RECORDING_TO", "RECORDING_DONE", "EXIT_WRITE_ERROR"]
 
 NODE_NAME = "recorder"
+RECORDING_TO = "recording to: "  # the first line of standard output: the file, as soon as it exists
+RECORDING_DONE = "recording: "  # the last line: the file, finished
+EXIT_WRITE_ERROR = 1
 DIAGNOSTICS_PERIOD_S = 1.0
 LINGER_QUIET_S = 0.25  # after a stop request: keep receiving until nothing new arrived for this long
 LINGER_MAX_S = 2.0  # ... but no longer than this
@@ -173,7 +182,9 @@ def run_recorder(config: SessionConfig, settings_override: RecorderSettings | No
 
 
 def _record(config: SessionConfig, settings: RecorderSettings, stop: threading.Event, out) -> int:
+    check_recording_space(settings.directory, estimated_size_bytes(config.ticks))
     with SessionWriter.for_session(config, settings) as writer:
+        print(f"{RECORDING_TO}{writer.path}", file=out, flush=True)
         bus = NodeBus(name=NODE_NAME, settings=config.zenoh, namespace=config.namespace, batched=("**",),
                       publishes=("diagnostics",))
         previous = _install_signal_handlers(stop)
@@ -194,16 +205,22 @@ def _record(config: SessionConfig, settings: RecorderSettings, stop: threading.E
                 recorder.publish_diagnostics()
                 # Undeclaring the subscription drops what its channel still holds: take it all first.
                 recorder.drain()
+            path = writer.finish()
+        except RecordingWriteError as error:
+            writer.abort()
+            print(f"recorder: error: {error} after {writer.written} messages; the file keeps every chunk written "
+                  f"before the error (`fesloop recover {writer.path}` makes it complete and indexed)",
+                  file=sys.stderr, flush=True)
+            return EXIT_WRITE_ERROR
         finally:
             _restore_signal_handlers(previous)
-        path = writer.finish()
     stats = writer.stats
     total = sum(s.written for s in stats.values())
     undecodable = sum(s.undecodable for s in stats.values())
     missing = sum(s.missing for s in stats.values())
     print(f"recorder: {total} messages on {len(stats)} topics ({undecodable} undecodable, {missing} missing by seq)",
           file=out)
-    print(f"recording: {path}", file=out, flush=True)
+    print(f"{RECORDING_DONE}{path}", file=out, flush=True)
     return 0
 
 

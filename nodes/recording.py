@@ -20,9 +20,16 @@ file is never overwritten (``-2``, ``-3``, ... is added). Inside:
 - zstd chunks of at most ``chunk_size_bytes`` (uncompressed), and `Writer.flush` (finish the
   chunk in progress) at least every ``flush_s`` seconds while messages arrive: a writer that is
   killed loses at most the last ``flush_s`` of messages (the file then has no summary;
-  `fesloop.analysis.recording.read_session` recovers every complete chunk by a linear scan).
+  `fesloop.analysis.recording.read_session` recovers every complete chunk by a linear scan,
+  and ``fesloop recover`` rewrites it as a complete, indexed file).
   Data reaches the operating system at each flush; it is not fsync'ed (a killed process loses
   nothing the kernel has; a power cut may).
+
+Before a session, `check_recording_space` says, in one line, why a directory cannot take the
+recording (cannot be made, not writable, too little free space for the session's estimated
+size). A write error during the session (ENOSPC, EIO, a file size limit) surfaces from `add`,
+`flush` or `poll` as `RecordingWriteError`; `abort` then closes the file as it is: every
+chunk completed before the error stays readable.
 
 The writer checks the flush clock on every `add`; a caller whose messages may stop (the
 recorder node) calls `poll` from its loop so the last chunk does not wait for the next message.
@@ -30,10 +37,13 @@ recorder node) calls `poll` from its loop so the last chunk does not wait for th
 
 from __future__ import annotations
 
+import errno
 import json
 import math
+import os
 import re
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,9 +57,66 @@ if TYPE_CHECKING:  # config.py imports the Zenoh bus; this module stays importab
     from fesloop.nodes.config import RecorderSettings, SessionConfig
 
 __all__ = ["SessionWriter", "TopicSchema", "TopicStats", "topic_schema", "recording_path",
-           "SEQUENCE_MODULUS"]
+           "SEQUENCE_MODULUS", "RecordingWriteError", "check_recording_space", "estimated_size_bytes"]
 
 SEQUENCE_MODULUS = 2**32  # MCAP's Message.sequence is a uint32
+# What a tick costs on disk: measured 1.4 kB uncompressed and 0.35 kB in zstd chunks (a 100 Hz
+# PID session: joint state, reference, activation, stimulation); 1 kB keeps a margin for
+# signals that compress worse, for the 1 Hz diagnostics and statuses, and for short chunks.
+BYTES_PER_TICK = 1024
+FIXED_BYTES = 1 << 20  # attachments, schemas, summary: a few tens of kB; 1 MiB to spare
+
+
+class RecordingWriteError(Exception):
+    """Writing the recording failed (disk full, I/O error, file size limit): str() is one line
+    naming the file and the operating system's reason."""
+
+    def __init__(self, path: Path, error: OSError):
+        self.path = path
+        self.errno = error.errno
+        reason = error.strerror or (errno.errorcode.get(error.errno) if error.errno else None) or str(error)
+        super().__init__(f"{path}: cannot write the recording ({reason})")
+
+
+def estimated_size_bytes(ticks: int) -> int:
+    """About how many bytes a session of `ticks` ticks records (an upper estimate)."""
+    return FIXED_BYTES + BYTES_PER_TICK * max(0, int(ticks))
+
+
+def check_recording_space(directory: Path, needed_bytes: int) -> None:
+    """Raise a one-line UserError unless `directory` (made if missing) takes a new file and has
+    `needed_bytes` free. A probe file is created, written, synced and removed: permission bits
+    do not tell root (or a read-only mount, or a full disk) the truth."""
+    directory = Path(directory)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise UserError(f"{directory}: cannot make the recordings directory ({error.strerror or error})") from None
+    probe = None
+    try:
+        descriptor, probe = tempfile.mkstemp(prefix=".fesloop-probe-", dir=directory)
+        try:
+            os.write(descriptor, b"\0" * 4096)
+            os.fsync(descriptor)
+        finally:
+            os.close(descriptor)
+    except OSError as error:
+        raise UserError(f"{directory}: cannot write a recording there ({error.strerror or error})") from None
+    finally:
+        if probe is not None:
+            try:
+                os.unlink(probe)
+            except OSError:
+                pass
+    stats = os.statvfs(directory)
+    free = stats.f_bavail * stats.f_frsize
+    if free < needed_bytes:
+        raise UserError(f"{directory}: {_megabytes(free)} free, the recording needs about {_megabytes(needed_bytes)} "
+                        "(free some space, or set [recorder] directory elsewhere)")
+
+
+def _megabytes(count: int) -> str:
+    return f"{count / 1e6:.1f} MB"
 _UINT64 = 2**64
 
 
@@ -200,8 +267,11 @@ class SessionWriter:
                 self._writer.add_attachment(create_time=self.start_ns, log_time=self.start_ns,
                                             name=attachment_name, media_type=media_type, data=bytes(data))
             self._writer.flush()
+        except OSError as error:  # a disk that filled between the check and now
+            self._close_stream()
+            raise UserError(str(RecordingWriteError(self.path, error))) from None
         except BaseException:
-            self._stream.close()
+            self._close_stream()
             raise
         self._flush_due_ns = time.monotonic_ns() + self._flush_period_ns
 
@@ -285,29 +355,38 @@ class SessionWriter:
                 sequence = seq
         if publish_time_ns is None:
             publish_time_ns = log_time_ns if stamp is None else stamp
-        self._writer.add_message(channel.id, log_time_ns, payload, publish_time_ns,
-                                 0 if sequence is None else sequence % SEQUENCE_MODULUS)
+        try:
+            self._writer.add_message(channel.id, log_time_ns, payload, publish_time_ns,
+                                     0 if sequence is None else sequence % SEQUENCE_MODULUS)
+        except OSError as error:  # a full chunk went to the disk and failed
+            raise RecordingWriteError(self.path, error) from error
         stats.written += 1
         if time.monotonic_ns() >= self._flush_due_ns:
             self.flush()
 
     def _open_channel(self, topic: str) -> _Channel:
         schema = self._schemas(topic, self.namespace)
-        if schema is None:
-            schema_id = 0
-        else:
-            schema_id = self._schema_ids.get(schema.name)
-            if schema_id is None:
-                schema_id = self._writer.register_schema(schema.name, schema.encoding, schema.data)
-                self._schema_ids[schema.name] = schema_id
-        channel = _Channel(self._writer.register_channel(topic, "json", schema_id))
+        try:  # a schema or channel record can complete a chunk, which goes to the disk
+            if schema is None:
+                schema_id = 0
+            else:
+                schema_id = self._schema_ids.get(schema.name)
+                if schema_id is None:
+                    schema_id = self._writer.register_schema(schema.name, schema.encoding, schema.data)
+                    self._schema_ids[schema.name] = schema_id
+            channel = _Channel(self._writer.register_channel(topic, "json", schema_id))
+        except OSError as error:
+            raise RecordingWriteError(self.path, error) from error
         channel.prefix_only = schema is not None and schema.single_publisher
         self._channels[topic] = channel
         return channel
 
     def flush(self) -> None:
         """Finish the chunk in progress and hand everything to the operating system."""
-        self._writer.flush()
+        try:
+            self._writer.flush()
+        except OSError as error:
+            raise RecordingWriteError(self.path, error) from error
         self.flushes += 1
         self._flush_due_ns = time.monotonic_ns() + self._flush_period_ns
 
@@ -354,15 +433,33 @@ class SessionWriter:
                                           separators=(",", ":"))
             self._writer.add_metadata("session_end", record)
             self._writer.finish()
+        except OSError as error:
+            raise RecordingWriteError(self.path, error) from error
         finally:
-            self._stream.close()
+            self._close_stream()
         return self.path
+
+    def abort(self) -> Path:
+        """Close the file as it is, without the summary (after a `RecordingWriteError`): what
+        the writer still holds is given up, every chunk already written stays readable."""
+        self._finished = True
+        self._close_stream()
+        return self.path
+
+    def _close_stream(self) -> None:
+        try:
+            self._stream.close()
+        except OSError:  # the buffered tail could not be written either: the fd is closed anyway
+            pass
 
     def __enter__(self) -> "SessionWriter":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.finish()
+    def __exit__(self, kind, value, traceback) -> None:
+        if isinstance(value, RecordingWriteError):
+            self.abort()  # writing more would fail the same way and hide the first error
+        else:
+            self.finish()
 
     def __repr__(self) -> str:
         state = "finished" if self._finished else "open"

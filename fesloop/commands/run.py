@@ -23,6 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     summary = run_session(args.config, json_path=args.json)
+    if summary.get("recorder_lost") and summary.get("recorder_required"):
+        return 1
     return 0 if summary.get("complete") or summary.get("interrupted") else 1
 
 
@@ -36,22 +38,45 @@ def run_session(config_path, *, json_path=None, progress=None) -> dict:
     failed = {name: code for name, code in result.exit_codes.items() if code not in (0, None)}
     config = result.config
     if result.recording is not None:
-        summary = session_summary(read_session(result.recording))
+        session = read_session(result.recording)
+        summary = session_summary(session)
+        if _final_plant_diagnostics_missing(session) and result.plant_diagnostics is not None:
+            # the recording stopped before the loop did: its figures as the launcher heard them
+            heard = unrecorded_summary(config.name, config.mode, config.rate_hz, result.plant_diagnostics)
+            summary["recorded_ticks"] = summary["ticks"]
+            summary.update({key: heard[key] for key in _LOOP_FIGURES})
+        summary["recording_complete"] = session.complete
     elif not config.recorder.enabled:
         summary = unrecorded_summary(config.name, config.mode, config.rate_hz, result.plant_diagnostics)
     else:
-        raise UserError(f"{config_path}: the session left no recording "
+        raise UserError(f"{config_path}: the recorder made no recording "
                         f"(node exit codes: {result.exit_codes}); see the messages above")
     summary["interrupted"] = result.interrupted
     summary["exit_codes"] = result.exit_codes
+    loss = result.recorder_loss
+    summary["recorder_lost"] = None if loss is None else {"reason": loss.reason, "at_s": loss.at_s}
+    summary["recorder_required"] = config.recorder.required
     progress(format_summary(summary))
     if result.interrupted:
         progress("  (interrupted: the session ended early)")
     if failed:
         print(f"fesloop run: nodes exited with errors: {failed}", file=sys.stderr)
+    if loss is not None and config.recorder.required:
+        print(f"fesloop run: the recorder was lost {loss.when()} ({loss.reason}); the session was ended early "
+              "([recorder] required = true)", file=sys.stderr)
     if json_path:
         try:
             Path(json_path).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
         except OSError as error:
             raise UserError(f"{json_path}: cannot write the summary ({error.strerror})") from None
     return summary
+
+
+# what the plant's final diagnostics say (`fesloop.analysis.summary`), taken from the launcher
+# when the recording does not hold them
+_LOOP_FIGURES = ("ticks", "late", "missed", "rejected", "latency_us", "period_deviation_us", "realtime_priority", "complete")
+
+
+def _final_plant_diagnostics_missing(session) -> bool:
+    return not any(entry.data.get("node") == "plant" and entry.data.get("counters", {}).get("final")
+                   for entry in session.topic("diagnostics"))
