@@ -208,8 +208,8 @@ def _record(config: SessionConfig, settings: RecorderSettings, stop: threading.E
             path = writer.finish()
         except RecordingWriteError as error:
             writer.abort()
-            print(f"recorder: error: {error} after {writer.written} messages; the file keeps every chunk written "
-                  f"before the error (`fesloop recover {writer.path}` makes it complete and indexed)",
+            print(f"recorder: error: {error}, after taking {writer.written} messages; the file keeps every chunk "
+                  f"written before the error (`fesloop recover {writer.path}` makes it complete and indexed)",
                   file=sys.stderr, flush=True)
             return EXIT_WRITE_ERROR
         finally:
