@@ -119,6 +119,17 @@ def test_sigterm_finishes_the_recording_and_prints_the_summary(tmp_path):
     assert ticks == list(range(len(ticks)))
     # one second of ticks before the progress line, 1.5 s after it; far fewer than the 6001 asked for
     assert 200 < len(ticks) < 1500
+    # nothing lost on the way out: every publisher's seq unbroken to its last message, which is
+    # there: the plant's final diagnostics and the stimulator's zero after the loop stopped
+    for topic in ("joint_state", "reference", "activation", "stim", "diagnostics", "stimulator/status"):
+        seqs: dict = {}
+        for entry in session.topic(topic):
+            seqs.setdefault(entry.data.get("node"), []).append(entry.data["seq"])
+        assert seqs and all(s == list(range(len(s))) for s in seqs.values()), topic
+    plant_final = [e for e in session.topic("diagnostics") if e.data["node"] == "plant" and e.data["counters"]["final"]]
+    assert len(plant_final) == 1 and plant_final[0].data["counters"]["ticks"] == len(ticks)
+    last_stim = session.topic("stim")[-1].data
+    assert all(last_stim[m]["level"] == 0.0 for m in ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor"))
 
 
 BAD_CONFIGS = [
