@@ -54,9 +54,10 @@ def one_kill(directory: Path, flush_s: float, delay_s: float) -> dict:
             start = time.monotonic()
             kill_at = start + delay_s
             seq = 0
-            while (now := time.monotonic()) < kill_at:
-                publisher.put(encode(JointState(seq=seq, stamp_ns=time.time_ns(), tick=seq,
-                                                hip=Joint(angle=0.1, velocity=0.0), knee=Joint(angle=0.2, velocity=0.0))))
+            while time.monotonic() < kill_at:
+                state = JointState(seq=seq, stamp_ns=time.time_ns(), tick=seq, hip=Joint(angle=0.1, velocity=0.0),
+                                   knee=Joint(angle=0.2, velocity=0.0))
+                publisher.put(encode(state))
                 seq += 1
                 time.sleep(max(0.0, start + seq / RATE_HZ - time.monotonic()))
             kill_ns = time.time_ns()
@@ -97,7 +98,8 @@ def main(argv=None) -> int:
         losses = [r["loss_s"] for r in runs if r["flush_s"] == flush_s]
         figures[flush_s] = {"p50_s": percentile(losses, 0.5), "max_s": max(losses)}
     mismatched = [r for r in runs if r["recovered"] != r["readable"]]
-    result = {"load_average": os.getloadavg(), "runs": runs, "figures": {str(k): v for k, v in figures.items()},
+    result = {"load_average": os.getloadavg(), "runs": runs,
+              "figures": {str(k): v for k, v in figures.items()},
               "ratio_p50": figures[args.flush]["p50_s"] / figures[args.baseline]["p50_s"],
               "ratio_max": figures[args.flush]["max_s"] / figures[args.baseline]["max_s"],
               "recover_mismatches": len(mismatched)}
@@ -107,7 +109,8 @@ def main(argv=None) -> int:
     print(f"load average {result['load_average'][0]:.1f}; {args.kills} kills each, joint states at {RATE_HZ} Hz")
     for flush_s, figure in figures.items():
         print(f"  flush_s {flush_s:g}: lost p50 {figure['p50_s'] * 1e3:.0f} ms, max {figure['max_s'] * 1e3:.0f} ms")
-    print(f"  ratio {args.flush:g} s / {args.baseline:g} s: p50 {result['ratio_p50']:.2f}, max {result['ratio_max']:.2f}")
+    print(f"  ratio {args.flush:g} s / {args.baseline:g} s: p50 {result['ratio_p50']:.2f}, "
+          f"max {result['ratio_max']:.2f}")
     print(f"  fesloop recover kept exactly what the scan read in {len(runs) - len(mismatched)} of {len(runs)} files")
     return 0
 

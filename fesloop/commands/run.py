@@ -40,7 +40,8 @@ def run_session(config_path, *, json_path=None, progress=None) -> dict:
     if result.recording is not None:
         session = read_session(result.recording)
         summary = session_summary(session)
-        if _final_plant_diagnostics_missing(session) and result.plant_diagnostics is not None:
+        partial = result.recorder_loss is not None or _final_plant_diagnostics_missing(session)
+        if partial and result.plant_diagnostics is not None:
             # the recording stopped before the loop did: its figures as the launcher heard them
             heard = unrecorded_summary(config.name, config.mode, config.rate_hz, result.plant_diagnostics)
             summary["recorded_ticks"] = summary["ticks"]
@@ -74,7 +75,8 @@ def run_session(config_path, *, json_path=None, progress=None) -> dict:
 
 # what the plant's final diagnostics say (`fesloop.analysis.summary`), taken from the launcher
 # when the recording does not hold them
-_LOOP_FIGURES = ("ticks", "late", "missed", "rejected", "latency_us", "period_deviation_us", "realtime_priority", "complete")
+_LOOP_FIGURES = ("ticks", "late", "missed", "rejected", "latency_us", "period_deviation_us", "realtime_priority",
+                 "complete")
 
 
 def _final_plant_diagnostics_missing(session) -> bool:
