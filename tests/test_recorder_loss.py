@@ -440,3 +440,19 @@ def test_recover_bad_input_is_one_line_exit_2(tmp_path, name, content, expected)
     assert result.returncode == 2 and result.stdout == ""
     assert result.stderr.count("\n") == 1 and str(path) in result.stderr and expected in result.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ([name] if content is not None else [])
+
+
+def test_recover_into_a_directory_that_cannot_take_it_is_one_line_and_leaves_no_partial_file(tmp_path):
+    cut = tmp_path / "cut.mcap"
+    data = _written(tmp_path, 3000).read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    (tmp_path / "file").write_text("not a directory")
+    result = cli("recover", cut, "--out", tmp_path / "file" / "x.mcap")
+    assert result.returncode == 2 and result.stderr.count("\n") == 1 and "Not a directory" in result.stderr
+    with _tmpfs(tmp_path / "small", "16k") as mounted:  # room for the start of the copy, not all of it
+        assert mounted
+        result = cli("recover", cut, "--out", tmp_path / "small")
+        assert result.returncode == 2, result.stdout
+        assert result.stderr.count("\n") == 1 and "No space left on device" in result.stderr
+        assert list((tmp_path / "small").iterdir()) == []  # no half-written file under any name
+    assert cut.read_bytes() == data[: len(data) // 2]
