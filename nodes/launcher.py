@@ -16,8 +16,9 @@ Before any process starts, the recordings directory must take the session's reco
 (`check_recording_space`). If the recorder is lost during the session (`RecorderWatch`: killed,
 ended by a write error, frozen, silent), the launcher says so and when; with ``[recorder]
 required = true`` (the default) it ends the session safely (controller first, so that the
-stimulator goes to zero, then the stimulator, then the plant) and `Launch.recorder_loss` tells
-the caller to exit non-zero; with ``required = false`` the session goes on. Either way, once
+stimulator goes to zero, then the stimulator, then the plant) and `Launch.ended_by_recorder_loss`
+tells the caller to exit non-zero; with ``required = false`` the session goes on (unless the
+loop had not started: the other nodes wait for the recorder to start). Either way, once
 the recorder has stopped, one line says what its file holds (`describe_recording`).
 """
 
@@ -68,6 +69,7 @@ class Launch:
     stdout: dict[str, str] = field(default_factory=dict)
     plant_diagnostics: dict | None = None  # the last diagnostics the plant published (its final one)
     recorder_loss: RecorderLoss | None = None  # the recorder was lost while the session ran
+    ended_by_recorder_loss: bool = False  # ... and the session was ended for it
 
 
 def _node_command(name: str, config: SessionConfig, listen: str, connect: list[str]) -> list[str]:
@@ -170,12 +172,15 @@ def _recorder_lost(watch: RecorderWatch, config: SessionConfig, result: Launch, 
     # held every node that had connected to it for 6-9 s in its Zenoh close (a reconnection
     # waiting for a handshake), at the end of the session.
     _stop(watch.process)
-    if not config.recorder.required:
+    if not config.recorder.required and loss.at_s is not None:
         progress(f"recorder lost {loss.when()}: {loss.reason}; the recording stops about there, the session goes "
                  "on ([recorder] required = false)")
         return False
-    progress(f"recorder lost {loss.when()}: {loss.reason}; ending the session ([recorder] required = true): "
+    # before the loop, the other nodes still wait for the recorder to start: required or not
+    why = "[recorder] required = true" if config.recorder.required else "the other nodes wait for it to start"
+    progress(f"recorder lost {loss.when()}: {loss.reason}; ending the session ({why}): "
              "controller, stimulator (to zero), plant")
+    result.ended_by_recorder_loss = True
     for name in SAFE_STOP_ORDER:
         if name in processes:
             _stop(processes[name])

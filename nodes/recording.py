@@ -60,6 +60,7 @@ __all__ = ["SessionWriter", "TopicSchema", "TopicStats", "topic_schema", "record
            "SEQUENCE_MODULUS", "RecordingWriteError", "check_recording_space", "estimated_size_bytes"]
 
 SEQUENCE_MODULUS = 2**32  # MCAP's Message.sequence is a uint32
+_UINT64 = 2**64
 # What a tick costs on disk: measured 1.4 kB uncompressed and 0.35 kB in zstd chunks (a 100 Hz
 # PID session: joint state, reference, activation, stimulation); 1 kB keeps a margin for
 # signals that compress worse, for the 1 Hz diagnostics and statuses, and for short chunks.
@@ -117,7 +118,6 @@ def check_recording_space(directory: Path, needed_bytes: int) -> None:
 
 def _megabytes(count: int) -> str:
     return f"{count / 1e6:.1f} MB"
-_UINT64 = 2**64
 
 
 @dataclass(frozen=True)

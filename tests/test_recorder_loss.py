@@ -187,8 +187,9 @@ def test_a_frozen_recorder_not_required_lets_the_session_go_on(tmp_path):
     assert process.returncode == 0, (stdout, stderr)
     assert re.search(r"recorder lost at [\d.]+ s: frozen \(stopped by a signal, SIGSTOP\).*the session goes on", stdout)
     summary = json.loads(summary_path.read_text())
-    assert summary["recorder_lost"]["reason"].startswith("frozen") and summary["recorder_required"] is False
-    assert 1.0 < summary["recorder_lost"]["at_s"] < 3.5
+    lost = summary["recorder_lost"]
+    assert lost["reason"].startswith("frozen") and not lost["ended_session"] and summary["recorder_required"] is False
+    assert 1.0 < lost["at_s"] < 3.5
     assert summary["ticks"] == 351 and summary["complete"]  # the plant ran the whole session
 
     states = read_session(_recording_path(stdout)).topic("joint_state")

@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     summary = run_session(args.config, json_path=args.json)
-    if summary.get("recorder_lost") and summary.get("recorder_required"):
+    if summary.get("recorder_lost") and summary["recorder_lost"]["ended_session"]:
         return 1
     return 0 if summary.get("complete") or summary.get("interrupted") else 1
 
@@ -55,16 +55,17 @@ def run_session(config_path, *, json_path=None, progress=None) -> dict:
     summary["interrupted"] = result.interrupted
     summary["exit_codes"] = result.exit_codes
     loss = result.recorder_loss
-    summary["recorder_lost"] = None if loss is None else {"reason": loss.reason, "at_s": loss.at_s}
+    summary["recorder_lost"] = None if loss is None else {"reason": loss.reason, "at_s": loss.at_s,
+                                                          "ended_session": result.ended_by_recorder_loss}
     summary["recorder_required"] = config.recorder.required
     progress(format_summary(summary))
     if result.interrupted:
         progress("  (interrupted: the session ended early)")
     if failed:
         print(f"fesloop run: nodes exited with errors: {failed}", file=sys.stderr)
-    if loss is not None and config.recorder.required:
-        print(f"fesloop run: the recorder was lost {loss.when()} ({loss.reason}); the session was ended early "
-              "([recorder] required = true)", file=sys.stderr)
+    if result.ended_by_recorder_loss:
+        print(f"fesloop run: the recorder was lost {loss.when()} ({loss.reason}); the session was ended early",
+              file=sys.stderr)
     if json_path:
         try:
             Path(json_path).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
