@@ -138,10 +138,12 @@ def test_a_killed_required_recorder_ends_the_session_stimulation_first_and_its_f
     assert len(states) < 1500  # the session ended at the loss, not after 60 s
 
     # stimulation went to zero while the plant still ran: a joint state came after the zero
-    stims = [(data, when) for key, data, when in heard if key == "leg/stim" and when > kill_ns]
-    zero_at = next(when for data, when in stims if all(data[m]["level"] == 0.0 for m in MUSCLES))
-    assert all(data[m]["level"] == 0.0 for m in MUSCLES for data, when in stims if when >= zero_at)
-    assert any(key == "leg/joint_state" and when > zero_at for key, data, when in heard)
+    zero = [all(data[m]["level"] == 0.0 for m in MUSCLES) for key, data, when in heard if key == "leg/stim"]
+    stim_times = [when for key, data, when in heard if key == "leg/stim"]
+    assert zero and zero[-1], "the stimulator's last output was not zero"
+    first_of_last_zeros = len(zero) - zero[::-1].index(False) if False in zero else 0
+    zero_at = stim_times[first_of_last_zeros]
+    assert zero_at > kill_ns and any(key == "leg/joint_state" and when > zero_at for key, _, when in heard)
 
     # recover: a complete, indexed copy beside it, read by the standard reader through its index
     result = cli("recover", path)
