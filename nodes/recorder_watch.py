@@ -2,8 +2,10 @@
 
 A recorder is lost when its process has ended before the session (killed, a write error, a
 stop request), when the kernel has it stopped (SIGSTOP, SIGTSTP: state ``T`` in
-``/proc/<pid>/stat``) for `STOPPED_S`, or when none of its 1 Hz diagnostics has come for
-`SILENT_S` while the loop runs (hung in a write, or cut off the bus). `RecorderWatch.check`
+``/proc/<pid>/stat``) for `STOPPED_S`, or when none of its 1 Hz diagnostics has come while
+`SILENT_REPORTS` of the plant's did (hung in a write, or cut off the bus). Counting the plant's
+reports, not seconds, keeps a launcher or a machine that stalls for a while from calling a
+recorder whose reports wait in the inbox silent. `RecorderWatch.check`
 says so once, with the session time; the launcher then ends the session or goes on as
 ``[recorder] required`` says. `describe_recording` says, once the recorder has stopped, what its
 file holds: complete, or truncated with how many messages are readable and up to when.
@@ -19,12 +21,12 @@ from pathlib import Path
 from fesloop.errors import UserError
 from fesloop.msgs import DecodeError, Diagnostics, decode
 
-__all__ = ["RecorderWatch", "RecorderLoss", "describe_recording", "STOPPED_S", "SILENT_S"]
+__all__ = ["RecorderWatch", "RecorderLoss", "describe_recording", "STOPPED_S", "SILENT_REPORTS"]
 
 STOPPED_S = 0.5  # stopped by a signal this long: lost (not a passing SIGSTOP/SIGCONT pair)
-# Silence: five missed diagnostics. A loaded 2-core machine delays a diagnostics message by a
-# second or two, never by five; a recorder that is silent that long is not recording.
-SILENT_S = 5.0
+# Silence: the plant reported five times (1 Hz) and the recorder not once. A loaded 2-core
+# machine delays one report by a second or two, never by five.
+SILENT_REPORTS = 5
 
 
 @dataclass(frozen=True)
@@ -48,7 +50,7 @@ class RecorderWatch:
         self.rate_hz = rate_hz
         self.loss: RecorderLoss | None = None
         self._loop_start: float | None = None  # monotonic time of tick 0 (from the plant's diagnostics)
-        self._last_heard: float | None = None  # monotonic time of the recorder's last diagnostics
+        self._plant_reports = 0  # the plant's diagnostics heard since the recorder's last
         self._stopped_since: float | None = None
 
     def heard(self, inbound) -> None:
@@ -59,11 +61,12 @@ class RecorderWatch:
             diagnostics = decode(Diagnostics, inbound.payload)
         except DecodeError:
             return
-        now = time.monotonic()
         if diagnostics.node == "recorder":
-            self._last_heard = now
-        elif diagnostics.node == "plant" and self._loop_start is None:
-            self._loop_start = now - diagnostics.counters.get("ticks", 0) / self.rate_hz
+            self._plant_reports = 0
+        elif diagnostics.node == "plant":
+            self._plant_reports += 1
+            if self._loop_start is None:
+                self._loop_start = time.monotonic() - diagnostics.counters.get("ticks", 0) / self.rate_hz
 
     def session_time_s(self, now: float | None = None) -> float | None:
         if self._loop_start is None:
@@ -92,10 +95,8 @@ class RecorderWatch:
                 return "frozen (stopped by a signal, SIGSTOP)"
         else:
             self._stopped_since = None
-        if self._loop_start is not None:
-            since = max(self._loop_start, self._last_heard or self._loop_start)
-            if now - since >= SILENT_S:
-                return f"silent (no diagnostics from it for {now - since:.0f} s)"
+        if self._plant_reports >= SILENT_REPORTS:
+            return f"silent (no diagnostics from it in the plant's last {self._plant_reports})"
         return None
 
 

@@ -29,9 +29,10 @@ from bus_helpers import read_until_ticking
 from conftest import cli
 from fesloop.analysis.recording import read_session
 from fesloop.msgs.codec import encode
-from fesloop.msgs.types import Joint, JointState
-from fesloop.nodes.bus import ZenohSettings, free_port, zenoh_config
+from fesloop.msgs.types import Diagnostics, Joint, JointState, PeriodStats
+from fesloop.nodes.bus import Inbound, ZenohSettings, free_port, zenoh_config
 from fesloop.nodes.config import RecorderSettings
+from fesloop.nodes.recorder_watch import SILENT_REPORTS, STOPPED_S, RecorderWatch
 from fesloop.nodes.recording import SessionWriter
 from session_configs import write_config
 
@@ -459,3 +460,49 @@ def test_recover_into_a_directory_that_cannot_take_it_is_one_line_and_leaves_no_
         assert result.stderr.count("\n") == 1 and "No space left on device" in result.stderr
         assert list((tmp_path / "small").iterdir()) == []  # no half-written file under any name
     assert cut.read_bytes() == data[: len(data) // 2]
+
+
+# --- the launcher's watch, on a real process and real diagnostics payloads -------------------------
+
+def _diagnostics(node: str, ticks: int) -> Inbound:
+    message = Diagnostics(seq=0, stamp_ns=time.time_ns(), node=node, late=0, missed=0, rejected=0,
+                          period=PeriodStats(mean_us=0.0, p50_us=0.0, p99_us=0.0, max_us=0.0),
+                          counters={"ticks": ticks})
+    return Inbound(topic="diagnostics", payload=encode(message), receive_ns=time.time_ns(),
+                   receive_monotonic_ns=time.monotonic_ns())
+
+
+def test_the_watch_calls_a_recorder_lost_when_stopped_silent_or_gone_and_not_before():
+    process = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        watch = RecorderWatch(process, rate_hz=100)
+        for second in range(1, SILENT_REPORTS):  # the recorder reports late, the launcher stalled: all in the inbox
+            watch.heard(_diagnostics("plant", 100 * second))
+        watch.heard(_diagnostics("recorder", 0))
+        watch.heard(_diagnostics("stimulator", 0))
+        watch.heard(Inbound("diagnostics", b"\x00 not a message", 0, 0))
+        assert watch.check() is None
+        for second in range(SILENT_REPORTS - 1):
+            watch.heard(_diagnostics("plant", 500 + 100 * second))
+        assert watch.check() is None  # four plant reports since the recorder's: not yet
+        watch.heard(_diagnostics("plant", 1000))
+        loss = watch.check()
+        assert loss.reason.startswith("silent") and loss.at_s is not None and watch.check() is None  # said once
+
+        frozen = RecorderWatch(process, rate_hz=100)
+        os.kill(process.pid, signal.SIGSTOP)
+        stopped = time.monotonic()
+        while (loss := frozen.check()) is None and time.monotonic() < stopped + 5:
+            time.sleep(0.02)  # as the launcher's loop looks
+        assert time.monotonic() - stopped >= STOPPED_S  # a moment's stop is not a loss
+        assert loss.reason.startswith("frozen") and loss.at_s is None  # no plant report yet: before the loop
+        os.kill(process.pid, signal.SIGCONT)
+
+        gone = RecorderWatch(process, rate_hz=100)
+        process.kill()
+        process.wait()
+        assert gone.check().reason == "killed by SIGKILL"
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
