@@ -5,10 +5,10 @@ stop request), when the kernel has it stopped (SIGSTOP, SIGTSTP: state ``T`` in
 ``/proc/<pid>/stat``) for `STOPPED_S`, or when none of its 1 Hz diagnostics has come while
 `SILENT_REPORTS` of the plant's did (hung in a write, or cut off the bus). Counting the plant's
 reports, not seconds, keeps a launcher or a machine that stalls for a while from calling a
-recorder whose reports wait in the inbox silent. `RecorderWatch.check`
-says so once, with the session time; the launcher then ends the session or goes on as
-``[recorder] required`` says. `describe_recording` says, once the recorder has stopped, what its
-file holds: complete, or truncated with how many messages are readable and up to when.
+recorder whose reports wait in the inbox silent. `RecorderWatch.check` says so once, with the
+session time; the launcher then ends the session or goes on as ``[recorder] required`` says.
+`describe_recording` says, once the recorder has stopped, what its file holds: complete, or
+truncated with how many messages are readable and up to when.
 """
 
 from __future__ import annotations
