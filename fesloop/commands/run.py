@@ -23,8 +23,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     summary = run_session(args.config, json_path=args.json)
-    if summary.get("recorder_lost") and summary["recorder_lost"]["ended_session"]:
-        return 1
     return 0 if summary.get("complete") or summary.get("interrupted") else 1
 
 
@@ -57,6 +55,8 @@ def run_session(config_path, *, json_path=None, progress=None) -> dict:
     loss = result.recorder_loss
     summary["recorder_lost"] = None if loss is None else {"reason": loss.reason, "at_s": loss.at_s,
                                                           "ended_session": result.ended_by_recorder_loss}
+    if result.ended_by_recorder_loss:
+        summary["complete"] = False  # ended for the recorder: `fesloop run` and `fesloop demo` exit 1
     summary["recorder_required"] = config.recorder.required
     progress(format_summary(summary))
     if result.interrupted:
