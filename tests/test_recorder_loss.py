@@ -173,7 +173,7 @@ def test_a_frozen_recorder_not_required_lets_the_session_go_on(tmp_path):
     """SIGSTOP, [recorder] required = false: the launcher says the recorder is lost and when,
     the session runs its whole duration, exits 0, and the file holds every tick up to about a
     second before the freeze."""
-    config = write_config(tmp_path, "frozen", mode="realtime", rate_hz=100, duration_s=3.5, extra="required = false\n")
+    config = write_config(tmp_path, "frozen", mode="realtime", rate_hz=100, duration_s=4.0, extra="required = false\n")
     summary_path = tmp_path / "summary.json"
     process, before = _start_session(config, "--json", summary_path)
     recorder = _recorder_pid(process)
@@ -192,8 +192,8 @@ def test_a_frozen_recorder_not_required_lets_the_session_go_on(tmp_path):
     summary = json.loads(summary_path.read_text())
     lost = summary["recorder_lost"]
     assert lost["reason"].startswith("frozen") and not lost["ended_session"] and summary["recorder_required"] is False
-    assert 1.0 < lost["at_s"] < 3.5
-    assert summary["ticks"] == 351 and summary["complete"]  # the plant ran the whole session
+    assert 1.0 < lost["at_s"] < 4.0
+    assert summary["ticks"] == 401 and summary["complete"]  # the plant ran the whole session
 
     states = read_session(_recording_path(stdout)).topic("joint_state")
     ticks = [e.data["tick"] for e in states]
