@@ -39,22 +39,50 @@ def run_session(config_path, *, json_path=None, progress=None, live=False) -> di
     failed = {name: code for name, code in result.exit_codes.items() if code not in (0, None)}
     config = result.config
     if result.recording is not None:
-        summary = session_summary(read_session(result.recording))
+        session = read_session(result.recording)
+        summary = session_summary(session)
+        partial = result.recorder_loss is not None or _final_plant_diagnostics_missing(session)
+        if partial and result.plant_diagnostics is not None:
+            # the recording stopped before the loop did: its figures as the launcher heard them
+            heard = unrecorded_summary(config.name, config.mode, config.rate_hz, result.plant_diagnostics)
+            summary["recorded_ticks"] = summary["ticks"]
+            summary.update({key: heard[key] for key in _LOOP_FIGURES})
+        summary["recording_complete"] = session.complete
     elif not config.recorder.enabled:
         summary = unrecorded_summary(config.name, config.mode, config.rate_hz, result.plant_diagnostics)
     else:
-        raise UserError(f"{config_path}: the session left no recording "
+        raise UserError(f"{config_path}: the recorder made no recording "
                         f"(node exit codes: {result.exit_codes}); see the messages above")
     summary["interrupted"] = result.interrupted
     summary["exit_codes"] = result.exit_codes
+    loss = result.recorder_loss
+    summary["recorder_lost"] = None if loss is None else {"reason": loss.reason, "at_s": loss.at_s,
+                                                          "ended_session": result.ended_by_recorder_loss}
+    if result.ended_by_recorder_loss:
+        summary["complete"] = False  # ended for the recorder: `fesloop run` and `fesloop demo` exit 1
+    summary["recorder_required"] = config.recorder.required
     progress(format_summary(summary))
     if result.interrupted:
         progress("  (interrupted: the session ended early)")
     if failed:
         print(f"fesloop run: nodes exited with errors: {failed}", file=sys.stderr)
+    if result.ended_by_recorder_loss:
+        print(f"fesloop run: the recorder was lost {loss.when()} ({loss.reason}); the session was ended early",
+              file=sys.stderr)
     if json_path:
         try:
             Path(json_path).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
         except OSError as error:
             raise UserError(f"{json_path}: cannot write the summary ({error.strerror})") from None
     return summary
+
+
+# what the plant's final diagnostics say (`fesloop.analysis.summary`), taken from the launcher
+# when the recording does not hold them
+_LOOP_FIGURES = ("ticks", "late", "missed", "rejected", "latency_us", "period_deviation_us", "realtime_priority",
+                 "complete")
+
+
+def _final_plant_diagnostics_missing(session) -> bool:
+    return not any(entry.data.get("node") == "plant" and entry.data.get("counters", {}).get("final")
+                   for entry in session.topic("diagnostics"))
