@@ -2,8 +2,8 @@
 
     python benchmarks/bench_secure.py [--ticks 3000] [--rounds 2] [--seconds 10]
 
-The same sessions plain (tcp/) and secured (configs/secure/access_control.json5 with throw-away
-keys), interleaved round by round on the same machine:
+The same sessions plain (tcp/) and secured (the access control derived from the nodes' ports,
+throw-away keys), interleaved round by round on the same machine:
 
 1. Lockstep without the recorder, --ticks ticks: closed-loop ticks/s (the plant's own loop time)
    and the CPU time per tick of each node (`node_cpu.py`), the figure to compare on a shared
@@ -37,14 +37,10 @@ from node_cpu import NodeCpu  # noqa: E402
 from fesloop.nodes.credentials import make_keys  # noqa: E402
 from fesloop.nodes.scheduling import realtime_permitted  # noqa: E402
 
-ACCESS_CONTROL = REPO / "configs" / "secure" / "access_control.json5"
-
-
 def secured(config: Path, keys: Path) -> Path:
     """`config` as a secured session: the same file with a [zenoh] table that secures it."""
     path = config.with_name(f"{config.stem}-secure.toml")
-    path.write_text(config.read_text() + f'\n[zenoh]\nsecure = true\nkeys = "{keys}"\n'
-                    f'config_file = "{ACCESS_CONTROL}"\n', encoding="utf-8")
+    path.write_text(config.read_text() + f'\n[zenoh]\nsecure = true\nkeys = "{keys}"\n', encoding="utf-8")
     return path
 
 

@@ -16,7 +16,7 @@ from types import MappingProxyType
 from fesloop.msgs.types import (Activation, ControllerSwap, Diagnostics, EStop, JointState, Message, Reference,
                                 StimulatorStatus, Stimulation)
 
-__all__ = ["DEFAULT_NAMESPACE", "TOPICS", "check_namespace", "topic", "message_type", "topics", "subscribe_all",
+__all__ = ["DEFAULT_NAMESPACE", "TOPICS", "SWAP_KEY", "check_namespace", "topic", "message_type", "topics", "subscribe_all",
            "liveliness_key"]
 
 DEFAULT_NAMESPACE = "leg"
@@ -32,6 +32,10 @@ TOPICS: MappingProxyType[type[Message], str] = MappingProxyType({
     ControllerSwap: "controller/event",
 })
 """Message type -> key relative to the namespace."""
+
+SWAP_KEY = "controller/swap"
+"""The controller host's queryable (relative to the namespace): a controller table in, a
+`ControllerSwap` out (`fesloop swap`)."""
 
 _BY_KEY = {key: cls for cls, key in TOPICS.items()}
 

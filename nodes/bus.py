@@ -87,7 +87,9 @@ class ZenohSettings:
     identity: str | None = None
 
 
-def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
+def zenoh_config(settings: ZenohSettings, namespace: str = "leg") -> zenoh.Config:
+    """The Zenoh config a node opens its session with; `namespace`: the session's, for a secured
+    session's access control (`fesloop.nodes.access_control`)."""
     if settings.config_file:
         try:
             config = zenoh.Config.from_file(settings.config_file)
@@ -109,15 +111,18 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     if settings.connect:
         config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
     if settings.keys:
-        _secure(config, settings)
+        _secure(config, settings, namespace)
     return config
 
 
-def _secure(config: zenoh.Config, settings: ZenohSettings) -> None:
+def _secure(config: zenoh.Config, settings: ZenohSettings, namespace: str) -> None:
     """Mutual TLS and user-password authentication with `settings.identity`'s credentials, and
     no other link than TLS: whoever has no certificate from the session's CA, or not the
     password of the name it claims, gets no session with us. What an authenticated peer may
-    do is the config file's ``access_control`` (subjects by certificate common name)."""
+    do is derived from the nodes' declared ports for `namespace` (subjects by certificate
+    common name); it replaces any ``access_control`` of the config file, which could not know
+    the ports or the namespace."""
+    from fesloop.nodes.access_control import access_control
     from fesloop.nodes.credentials import credentials_of
 
     if not settings.identity:
@@ -131,6 +136,7 @@ def _secure(config: zenoh.Config, settings: ZenohSettings) -> None:
     config.insert_json5("transport/link/protocols", json.dumps(["tls"]))
     config.insert_json5("transport/auth/usrpwd", json.dumps({"user": own.name, "password": own.password,
                                                              "dictionary_file": str(own.passwords)}))
+    config.insert_json5("access_control", json.dumps(access_control(namespace)))
 
 
 def free_ports(count: int, host: str = "127.0.0.1") -> list[int]:
@@ -223,6 +229,9 @@ class NodeBus:
     name: str
     settings: ZenohSettings
     namespace: str = "leg"
+    # the session it joins, whose access control a secured session applies (None: `namespace`;
+    # the replayer's bus is replay/leg in the session leg)
+    session_namespace: str | None = None
     publishes: tuple[str, ...] = ()
     subscribes: tuple[str, ...] = ()
     serves: tuple[str, ...] = ()  # queryables: requests land in the inbox like samples
@@ -239,7 +248,7 @@ class NodeBus:
     inbox: "Inbox[Inbound]" = field(default_factory=Inbox)  # not queue.SimpleQueue: see fesloop.nodes.inbox
 
     def __enter__(self) -> "NodeBus":
-        config = zenoh_config(self.settings)
+        config = zenoh_config(self.settings, self.session_namespace or self.namespace)
         if self.batched:
             # Zenoh stamps each sample as it arrives (in its receive thread): the receive time
             # of a batched sample does not depend on when the loop drains it

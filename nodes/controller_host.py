@@ -30,7 +30,6 @@ __all__ = ["run_controller", "ControllerNode"]
 class ControllerNode(LoopNode):
     name = "controller"
     answers = "joint_state"
-    serves = ("controller/swap",)
 
     def __init__(self, config: SessionConfig, stop, realtime_priority: int = 0):
         super().__init__(config, stop, realtime_priority)

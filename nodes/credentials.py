@@ -30,8 +30,9 @@ from fesloop.errors import UserError
 __all__ = ["IDENTITIES", "HUB_IDENTITY", "Credentials", "credentials_of", "make_keys", "has_keys",
            "PASSWORDS_FILE", "CA_FILE", "check_valid"]
 
-IDENTITIES = ("plant", "controller", "stimulator", "recorder", "operator")
-"""Whom `fesloop keys` makes credentials for: the loop's nodes and the operator (e-stop, swap)."""
+IDENTITIES = ("plant", "controller", "stimulator", "recorder", "operator", "replayer")
+"""Whom `fesloop keys` makes credentials for: the loop's nodes, the operator (e-stop, swap) and
+`fesloop replay` (only under replay/: `fesloop.nodes.access_control`)."""
 HUB_IDENTITY = "operator"
 """Whose credentials the launcher's own session (the hub) uses: it acts for the person running it."""
 CA_FILE = "ca.pem"

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fesloop.msgs import DecodeError, Diagnostics, decode
+from fesloop.nodes.access_control import LAUNCHER_NODE, sets_access_control
 from fesloop.nodes.bus import NodeBus, ZenohSettings, free_ports
 from fesloop.nodes.config import SessionConfig, load_session
 from fesloop.nodes.credentials import HUB_IDENTITY, check_valid, has_keys, make_keys
@@ -73,6 +74,9 @@ def _hub_settings(config: SessionConfig, hub: str, progress) -> ZenohSettings:
             progress(f"  keys: none in {keys}: made throw-away ones there (a CA, a certificate and a password per "
                      "node; `fesloop keys DIR` makes them by hand)")
         check_valid(keys)
+        if config.zenoh.config_file and sets_access_control(config.zenoh.config_file):
+            progress(f"  zenoh: {config.zenoh.config_file}: its access_control is not used; a secured session's "
+                     "is derived from the nodes' declared ports (the file's other settings apply)")
     return ZenohSettings(listen=(hub,), connect=(), gossip=False, config_file=config.zenoh.config_file, keys=keys,
                          identity=HUB_IDENTITY)
 
@@ -101,7 +105,7 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
     processes: dict[str, subprocess.Popen] = {}
     readers: dict[str, threading.Thread] = {}
     try:
-        with NodeBus("launcher", _hub_settings(config, hub, progress), namespace=config.namespace,
+        with NodeBus(LAUNCHER_NODE, _hub_settings(config, hub, progress), namespace=config.namespace,
                      subscribes=("diagnostics",)) as bus:
             for index, name in enumerate(names):
                 connect = [hub] + [endpoints[earlier] for earlier in names[:index]]

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from msgspec.structs import replace
 
 from fesloop.msgs.codec import encode
-from fesloop.msgs.topics import TOPICS
+from fesloop.msgs.topics import SWAP_KEY, TOPICS
 from fesloop.msgs.types import (MESSAGE_TYPES, Activation, ControllerSwap, Diagnostics, EStop, JointState, Message,
                                 Reference, Stimulation, StimulatorStatus)
 from fesloop.nodes.bus import NodeBus
@@ -39,10 +39,13 @@ __all__ = ["Ports", "PORTS", "START_ORDER", "peers_of", "Outlet", "stamped", "Lo
 
 @dataclass(frozen=True)
 class Ports:
-    """The message types a node reads (inputs) and publishes (outputs)."""
+    """The message types a node reads (inputs) and publishes (outputs), and the queryables it
+    answers (keys relative to the namespace). A secured session's access control is derived
+    from them (`fesloop.nodes.access_control`)."""
 
     inputs: tuple[type[Message], ...] = ()
     outputs: tuple[type[Message], ...] = ()
+    serves: tuple[str, ...] = ()
 
     @property
     def topics(self) -> tuple[str, ...]:
@@ -54,7 +57,8 @@ PORTS = {
     "recorder": Ports(inputs=MESSAGE_TYPES, outputs=(Diagnostics,)),
     # joint_state: the lockstep watchdog's clock, consulted while activations are overdue
     "stimulator": Ports(inputs=(Activation, EStop, JointState), outputs=(Stimulation, StimulatorStatus, Diagnostics)),
-    "controller": Ports(inputs=(JointState,), outputs=(Activation, Reference, Diagnostics, ControllerSwap)),
+    "controller": Ports(inputs=(JointState,), outputs=(Activation, Reference, Diagnostics, ControllerSwap),
+                        serves=(SWAP_KEY,)),
     "plant": Ports(inputs=(Stimulation,), outputs=(JointState, Diagnostics)),
 }
 START_ORDER = ("recorder", "stimulator", "controller", "plant")
@@ -102,13 +106,12 @@ class LoopNode:
     How each input is read (`fesloop.nodes.bus`): `answers` is the one topic the loop waits on
     straight from Zenoh (None: every input through the inbox, with exact timed waits),
     `on_demand` the inputs consulted only at times (declared and undeclared by the node); the
-    other inputs are subscribed. `serves` are queryables.
+    other inputs are subscribed. The queryables are the ports' `serves`.
     """
 
     name = ""
     answers: str | None = None
     on_demand: tuple[str, ...] = ()
-    serves: tuple[str, ...] = ()
     wake_period_s = 0.1  # `answers`: the longest a wait goes without looking at the clock and the inbox
 
     def __init__(self, config: SessionConfig, stop, realtime_priority: int = 0):
@@ -126,7 +129,7 @@ class LoopNode:
         inputs = [TOPICS[cls] for cls in self.ports.inputs]
         return NodeBus(self.name, config.zenoh, namespace=config.namespace, publishes=self.ports.topics,
                        subscribes=tuple(t for t in inputs if t != self.answers and t not in self.on_demand),
-                       waits_on=self.answers, wake_period_s=self.wake_period_s, serves=self.serves,
+                       waits_on=self.answers, wake_period_s=self.wake_period_s, serves=self.ports.serves,
                        wait_for=peers_of(self.name, config.recorder.enabled),
                        wait_timeout_s=config.plant.start_timeout_s, alive_on_enter=False)
 

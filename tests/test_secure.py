@@ -137,7 +137,6 @@ def attacked(tmp_path_factory):
     document["duration_s"] = DURATION_S
     document["model"] = str(SUBJECT)
     document["zenoh"]["keys"] = str(keys)
-    document["zenoh"]["config_file"] = str(SECURE / "access_control.json5")
     document["recorder"] = {"directory": str(tmp / "recordings")}
     config = tmp / "session.toml"
     config.write_text(tomlkit.dumps(document))

@@ -27,7 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from fesloop.errors import UserError
     from fesloop.msgs.codec import decode
+    from fesloop.msgs.topics import SWAP_KEY
     from fesloop.msgs.types import ControllerSwap
+    from fesloop.nodes.access_control import SWAP_CLIENT_NODE
     from fesloop.nodes.bus import NodeBus, ZenohSettings
     from fesloop.schema import read_toml
 
@@ -36,10 +38,10 @@ def run(args: argparse.Namespace) -> int:
     if not isinstance(table, dict) or "type" not in table:
         raise UserError(f"{args.controller}: expected a [controller] table with a type")
     settings = endpoint_settings(args, ZenohSettings(listen=(), gossip=False))
-    with NodeBus("swap-client", settings, namespace=args.namespace) as bus:
+    with NodeBus(SWAP_CLIENT_NODE, settings, namespace=args.namespace) as bus:
         if bus.wait_for_nodes(["controller"], args.timeout):
             raise UserError(f"no controller host reachable at {', '.join(args.connect)} within {args.timeout:g} s")
-        replies = bus.session.get(f"{args.namespace}/controller/swap", payload=json.dumps(table).encode(),
+        replies = bus.session.get(f"{args.namespace}/{SWAP_KEY}", payload=json.dumps(table).encode(),
                                   timeout=args.timeout)
         for reply in replies:
             if reply.ok is None:
