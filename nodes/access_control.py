@@ -22,7 +22,7 @@ from fesloop.msgs.types import EStop
 
 from fesloop.nodes.credentials import HUB_IDENTITY as OPERATOR
 
-__all__ = ["access_control", "sets_access_control", "OPERATOR_NODES", "LAUNCHER_NODE", "SWAP_CLIENT_NODE"]
+__all__ = ["access_control", "puts_of", "sets_access_control", "OPERATOR_NODES", "LAUNCHER_NODE", "SWAP_CLIENT_NODE"]
 
 LAUNCHER_NODE = "launcher"
 SWAP_CLIENT_NODE = "swap-client"
@@ -82,6 +82,15 @@ def access_control(namespace: str = "leg", ports=None) -> dict:
         policies.append({"subjects": [name], "rules": [*shared, *(rule["id"] for rule in own)]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": [{"id": name, "cert_common_names": [name]} for name in puts], "policies": policies}
+
+
+def puts_of(identity: str, namespace: str = "leg") -> set[str]:
+    """The keys `identity` may put in a secured session in `namespace` (none for a stranger)."""
+    section = access_control(namespace)
+    rules = {rule["id"]: rule for rule in section["rules"]}
+    return {key for policy in section["policies"] if identity in policy["subjects"]
+            for rule in map(rules.__getitem__, policy["rules"])
+            if rule["flows"] == ["ingress"] and "put" in rule["messages"] for key in rule["key_exprs"]}
 
 
 def _rule(rule_id: str, messages: list[str], key_exprs: list[str]) -> dict:

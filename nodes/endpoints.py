@@ -24,10 +24,10 @@ __all__ = ["add_endpoint_arguments", "endpoint_settings", "endpoint_arguments", 
 
 def add_endpoint_arguments(parser: argparse.ArgumentParser, *, listen: str | None = "Zenoh endpoint to listen on",
                            connect: str = "Zenoh endpoint to connect to", connect_required: bool = False,
-                           gossip_flag: bool = False, keys_flag: bool = False) -> None:
+                           gossip_flag: bool = False, keys_flag: bool = False, identity: str = "operator") -> None:
     """Declare ``--connect`` (and ``--listen`` unless `listen` is None; ``--no-gossip`` with
-    `gossip_flag`; ``--keys DIR`` and ``--as NAME`` with `keys_flag`, for a command that joins a
-    secured session from outside), each repeatable, with these help texts."""
+    `gossip_flag`; ``--keys DIR`` and ``--as NAME`` (default `identity`) with `keys_flag`, for a
+    command that joins a secured session from outside), each repeatable, with these help texts."""
     parser.add_argument("--connect", action="append", default=None, required=connect_required, metavar="ENDPOINT",
                         help=f"{connect} (repeatable)")
     if listen is not None:
@@ -39,8 +39,8 @@ def add_endpoint_arguments(parser: argparse.ArgumentParser, *, listen: str | Non
     if keys_flag:
         parser.add_argument("--keys", metavar="DIR", help="a secured session's keys directory (made by `fesloop keys` "
                             "or `fesloop run`): join it over mutual TLS with user-password authentication")
-        parser.add_argument("--as", dest="identity", default="operator", metavar="NAME",
-                            help="whose credentials in --keys to present (default: operator)")
+        parser.add_argument("--as", dest="identity", default=identity, metavar="NAME",
+                            help=f"whose credentials in --keys to present (default: {identity})")
 
 
 def endpoint_settings(args: argparse.Namespace, base: "ZenohSettings") -> "ZenohSettings":

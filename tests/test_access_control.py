@@ -122,3 +122,70 @@ def test_zenoh_takes_the_rules_and_they_replace_a_config_files_own(tmp_path):
     said = []
     _hub_settings(load_session(session, check_parts=False), "tls/127.0.0.1:1", said.append)
     assert len(said) == 1 and str(OLD) in said[0] and "access_control is not used" in said[0]
+
+
+# --- fesloop replay on a secured bus ---------------------------------------------------------------
+
+def _recording(path: Path, count: int = 20, span_s: float = 0.2) -> Path:
+    """A small MCAP session (mcap's own writer): `count` joint states and activations over `span_s`."""
+    from mcap.writer import Writer
+
+    with path.open("wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        writer.add_metadata("session", {"namespace": "leg"})
+        channels = {topic: writer.register_channel(topic, "json", 0) for topic in ("leg/joint_state", "leg/activation")}
+        for index in range(count):
+            for topic, channel in channels.items():
+                writer.add_message(channel, log_time=1_000_000_000 + int(index * span_s / count * 1e9),
+                                   data=json.dumps({"topic": topic, "index": index}).encode(), publish_time=0)
+        writer.finish()
+    return path
+
+
+def test_a_secured_replay_refuses_keys_its_identity_may_not_put(tmp_path, capsys):
+    from fesloop.cli import main
+
+    recording = _recording(tmp_path / "session.mcap")
+    keys = tmp_path / "keys"  # not even read: the refusal comes before any session
+    assert main(["replay", str(recording), "--keys", str(keys), "--prefix", ""]) == 2
+    assert main(["replay", str(recording), "--keys", str(keys), "--prefix", "", "--as", "plant"]) == 2
+    errors = capsys.readouterr().err.strip().splitlines()
+    assert len(errors) == 2
+    assert errors[0].startswith("fesloop replay: --as replayer:") or "--as replayer:" in errors[0]
+    assert "leg/activation" in errors[0].split(", not ")[1] and "replay/leg/activation" in errors[0].split(", not ")[0]
+    assert "--as plant" in errors[1] and errors[1].split(", not ")[1].startswith("leg/activation")
+
+
+@pytest.mark.bus
+def test_a_secured_replay_is_seen_under_replay_by_an_identity_of_the_session(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from fesloop.nodes.bus import ZenohSettings, free_port, zenoh_config
+
+    recording = _recording(tmp_path / "session.mcap")
+    make_keys(tmp_path / "keys", names=("operator", "replayer"))
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    watcher = ZenohSettings(listen=(endpoint,), gossip=False, keys=str(tmp_path / "keys"), identity="operator")
+    seen = []
+    with zenoh.open(zenoh_config(watcher, "leg")) as session:
+        session.declare_subscriber("replay/leg/**", lambda sample: seen.append(str(sample.key_expr)))
+        live = []
+        session.declare_subscriber("leg/**", lambda sample: live.append(str(sample.key_expr)))
+        replay = subprocess.Popen([sys.executable, "-m", "fesloop.cli", "replay", str(recording), "--loop",
+                                   "--connect", endpoint, "--keys", str(tmp_path / "keys")],
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 30
+            while len(seen) < 100 and time.monotonic() < deadline and replay.poll() is None:
+                time.sleep(0.05)
+        finally:
+            replay.send_signal(signal.SIGINT)
+            out, err = replay.communicate(timeout=30)
+    assert replay.returncode == 0, err
+    assert len(seen) >= 100, (out, err)  # two passes and more: the replayer's puts are let through
+    assert set(seen) == {"replay/leg/joint_state", "replay/leg/activation"} and not live
+    assert "tls/127.0.0.1:" in out and "(interrupted)" in out

@@ -2,7 +2,8 @@
 
     fesloop replay FILE.mcap [--rate 1|2.5|max] [--loop] [--start S] [--end S]
                              [--topics joint_state,stim] [--prefix replay/]
-                             [--listen EP] [--connect EP] [--wait-for recorder] [--json R.json]
+                             [--listen EP] [--connect EP] [--keys DIR [--as NAME]]
+                             [--wait-for recorder] [--json R.json]
 
 Messages go out byte for byte on ``<prefix><recorded topic>`` (default ``replay/leg/...``, so
 a live session never sees them; ``--prefix ''`` feeds live nodes on purpose), paced by their
@@ -14,6 +15,11 @@ another node can ``--connect`` to it; with ``--connect`` it connects too. ``--wa
 "replay/leg"`` records the whole replay. Prints progress about once a second and a summary
 with the timing error (send time minus deadline) p50/p99/max. SIGINT/SIGTERM stop it; the
 summary is still printed. Exit 3 if a --wait-for node never appears.
+
+``--keys DIR`` joins a secured session (tls/ endpoints) with the replayer's credentials
+(``--as NAME`` for another's): the access control lets the replayer put the recorded topics
+under ``replay/<namespace>/`` only, never the live keys a stimulator reads. Every key the
+replay would put must be the identity's to put, else exit 2 before anything is sent.
 """
 
 from __future__ import annotations
@@ -43,7 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="only these topics, relative to the session's namespace (e.g. joint_state,stim)")
     parser.add_argument("--prefix", default="replay/",
                         help="key prefix put before each recorded topic (default 'replay/'; '' for the live keys)")
-    add_endpoint_arguments(parser, listen="Zenoh endpoint to listen on (default: a free loopback port, printed)")
+    add_endpoint_arguments(parser, listen="Zenoh endpoint to listen on (default: a free loopback port, printed)",
+                           keys_flag=True, identity="replayer")
     parser.add_argument("--wait-for", action="append", default=[], metavar="NODE",
                         help="wait for this node's liveliness (in the replay namespace) before sending (repeatable)")
     parser.add_argument("--wait-timeout", type=float, default=60.0, metavar="S",
@@ -81,9 +88,12 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"--topics {args.topics!r}: expected topic names separated by commas")
     recording = load_recording(args.file)
     plan = plan_replay(recording, topics=topics, start_s=args.start, end_s=args.end)
-    settings = endpoint_settings(args, ZenohSettings(listen=(f"tcp/127.0.0.1:{free_port()}",)))
+    scheme = "tls" if args.keys else "tcp"
+    settings = endpoint_settings(args, ZenohSettings(listen=(f"{scheme}/127.0.0.1:{free_port()}",)))
     listen, connect = settings.listen, settings.connect
     namespace = prefix + recording.namespace
+    if settings.keys:
+        _check_allowed(args.identity, prefix, plan, recording.namespace)
     stop = stop_on_signals()
     say = _printer()
 
@@ -92,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     prefer_short_waits()
 
     try:
-        with NodeBus(NODE_NAME, settings, namespace=namespace) as bus:
+        with NodeBus(NODE_NAME, settings, namespace=namespace, session_namespace=recording.namespace) as bus:
             say(f"replay: listening on {', '.join(listen)}"
                 + (f"; connecting to {', '.join(connect)}" if connect else ""))
             if args.wait_for:
@@ -132,6 +142,21 @@ def run(args: argparse.Namespace) -> int:
         except OSError as error:
             raise UserError(f"{args.json}: cannot write the summary ({error.strerror})") from None
     return 0
+
+
+def _check_allowed(identity: str, prefix: str, plan, session_namespace: str) -> None:
+    """`UserError` unless the secured session's access control lets `identity` put every key the
+    replay would: Zenoh would drop the others silently. The replayer's own credentials put only
+    under replay/, which no live node reads; feeding live nodes takes a node's credentials, so
+    the operator says so: ``--prefix '' --as plant --topics joint_state,diagnostics``."""
+    from fesloop.nodes.access_control import puts_of
+
+    allowed = puts_of(identity, session_namespace)
+    refused = sorted({prefix + message.topic for message in plan.messages} - allowed)
+    if refused:
+        raise UserError(f"--as {identity}: a secured session lets {identity} put {', '.join(sorted(allowed)) or 'nothing'}"
+                        f", not {', '.join(refused)} (--prefix replay/ with the replayer's credentials; live keys "
+                        "only with the credentials of the node that publishes them and --topics)")
 
 
 def _printer():
