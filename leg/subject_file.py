@@ -14,7 +14,8 @@ Layout (all keys required; the paper's symbols in brackets)::
 
 Each table is declared once below (`SubjectTable` and its parts, an effect's table from its
 `EffectSpec`) and parsed by `fesloop.schema.parse`: every mistake is one `UserError`,
-``<file>: <table.key>: expected <what>, got <value>``. `update_subject_text` writes a subject
+``<file>: <table.key>: expected <what>, got <value>``. `dump_subject` writes a subject from the
+same declaration (its order, units and docs as comments); `update_subject_text` writes a subject
 back into an existing file's text, keeping its comments (what ``fesloop fit --out`` does).
 """
 
@@ -24,7 +25,7 @@ from pathlib import Path
 from typing import Annotated
 
 import msgspec
-from msgspec import Meta
+from msgspec import Meta, inspect as mi
 
 from fesloop.leg import effects as effect_registry
 from fesloop.leg.parameters import (JOINTS, MUSCLES, EffectConfig, Muscle, Muscles, Passive,
@@ -34,12 +35,11 @@ from fesloop.schema import Table, invalid, number, parse, read_toml
 __all__ = ["load_subject", "parse_subject", "dump_subject", "save_subject", "update_subject_text",
            "default_subject_path", "SubjectTable"]
 
-_SEGMENT_KEYS = ("mass", "length", "com", "inertia")
 Finite = number()
 
 
 class SegmentTable(Table):
-    """[thigh] or [shank] (Eq. 5)."""
+    """A segment of the leg: the thigh, or the shank with the foot (Eq. 5)."""
 
     mass: number(gt=0, unit="kg")
     length: number(gt=0, unit="m", doc="joint to joint")
@@ -56,10 +56,11 @@ class SegmentTable(Table):
 
 
 class PassiveJointTable(Table):
-    """[passive.<joint>] (Eq. 7)."""
+    """A joint's passive moment c1 e^(c2 th) - c3 e^(c4 th) + c5 + c6 th + K th_dot (Eq. 7)."""
 
-    stiffness: tuple[Finite, Finite, Finite, Finite, Finite, Finite]   # c1..c6
-    viscosity: number(ge=0, unit="N m s/rad")
+    stiffness: Annotated[tuple[Finite, Finite, Finite, Finite, Finite, Finite],
+                         Meta(description="c1 N m, c2 1/rad, c3 N m, c4 1/rad, c5 N m, c6 N m/rad")]
+    viscosity: number(ge=0, unit="N m s/rad", doc="K")
 
 
 class PassiveTable(Table):
@@ -68,12 +69,14 @@ class PassiveTable(Table):
 
 
 class MuscleTable(Table):
-    """[muscles.<muscle>] (Eq. 2-4)."""
+    """A stimulated muscle group: activation dynamics, torque-angle and torque-velocity (Eq. 2-4)."""
 
-    natural_frequency: number(gt=0, unit="rad/s")
-    delay: number(ge=0, le=1, unit="s")
-    torque_angle: tuple[Finite, Finite, Finite]       # a0, a1, a2
-    torque_velocity: tuple[Finite, Finite]            # b1, b2
+    natural_frequency: number(gt=0, unit="rad/s", doc="omega_p")
+    delay: number(ge=0, le=1, unit="s", doc="d")
+    torque_angle: Annotated[tuple[Finite, Finite, Finite],
+                            Meta(description="a0 N m, a1 N m/rad, a2 N m/rad^2 of F = a0 + a1 th + a2 th^2")]
+    torque_velocity: Annotated[tuple[Finite, Finite],
+                               Meta(description="b1 s/rad, b2 (the cap, >= 1) of G = 1 + b1 omega")]
 
     def __post_init__(self):
         if self.torque_velocity[1] < 1.0:
@@ -89,7 +92,7 @@ def _effect_table(spec) -> type:
     """The table of one effect, declared from its `EffectSpec` (bounds, unit, default)."""
     return msgspec.defstruct(f"{spec.name}_table", [
         (p.name, number(ge=p.lower, le=p.upper, unit=p.unit, doc=p.doc), p.default) for p in spec.parameters],
-        bases=(Table,), frozen=True, forbid_unknown_fields=True, kw_only=True)
+        bases=(Table,), namespace={"__doc__": spec.doc}, frozen=True, forbid_unknown_fields=True, kw_only=True)
 
 
 EffectsTable = msgspec.defstruct("EffectsTable", [
@@ -98,9 +101,9 @@ EffectsTable = msgspec.defstruct("EffectsTable", [
 
 
 class SubjectTable(Table):
-    """A whole subject file."""
+    """A subject file: the leg model's parameters (docs/MODEL.md)."""
 
-    name: Annotated[str, Meta(pattern=r"\S", extra={"expected": "a non-empty string"})]
+    name: Annotated[str, Meta(pattern=r"\S", description="the subject's name", extra={"expected": "a non-empty string"})]
     gravity: number(ge=0, unit="m/s^2")
     thigh: SegmentTable
     shank: SegmentTable
@@ -149,37 +152,64 @@ def parse_subject(data: dict, source: str = "<subject>") -> Subject:
     )
 
 
-def _number(value: float) -> str:
-    text = repr(float(value))
-    return text if ("e" in text or "." in text or "n" in text) else text + ".0"
-
-
-def _numbers(values) -> str:
-    return "[" + ", ".join(_number(v) for v in values) + "]"
-
-
 def dump_subject(subject: Subject) -> str:
-    """The subject as TOML text; `parse_subject` of it gives back an equal `Subject`."""
-    lines = [f'name = "{subject.name}"', f"gravity = {_number(subject.gravity)}", ""]
-    for segment_name in ("thigh", "shank"):
-        segment = getattr(subject, segment_name)
-        lines.append(f"[{segment_name}]")
-        lines.extend(f"{key} = {_number(getattr(segment, key))}" for key in _SEGMENT_KEYS)
-        lines.append("")
-    for joint in JOINTS:
-        passive = subject.passive.joint(joint)
-        lines += [f"[passive.{joint}]", f"stiffness = {_numbers(passive.stiffness)}",
-                  f"viscosity = {_number(passive.viscosity)}", ""]
-    for name in MUSCLES:
-        muscle = subject.muscles.muscle(name)
-        lines += [f"[muscles.{name}]", f"natural_frequency = {_number(muscle.natural_frequency)}",
-                  f"delay = {_number(muscle.delay)}", f"torque_angle = {_numbers(muscle.torque_angle)}",
-                  f"torque_velocity = {_numbers(muscle.torque_velocity)}", ""]
-    for effect in subject.effects:
-        lines.append(f"[effects.{effect.name}]")
-        lines.extend(f"{key} = {_number(value)}" for key, value in effect.params)
-        lines.append("")
-    return "\n".join(lines)
+    """The subject as TOML text, written from its declaration (`SubjectTable`): the tables and
+    keys in the order they are declared, each key with its unit and doc as a comment, each
+    table with its own doc; the effects in the subject's order (the integrator keeps it).
+    `parse_subject` of it gives back an equal `Subject`."""
+    import tomlkit
+
+    values = msgspec.to_builtins(subject)  # the dataclasses carry the tables' names
+    values["effects"] = {effect.name: dict(effect.params) for effect in subject.effects}
+    document = tomlkit.document()
+    document.add(tomlkit.comment(_doc(SubjectTable)))
+    _write_table(document, SubjectTable, values)
+    return tomlkit.dumps(document)
+
+
+def _doc(kind: type) -> str:
+    return (kind.__dict__.get("__doc__") or "").strip().splitlines()[0] if kind.__dict__.get("__doc__") else ""
+
+
+def _write_table(container, kind: type, values: dict) -> None:
+    """`values` into the tomlkit `container` as table `kind` declares them. A table of optional
+    sub-tables ([effects]) keeps the order of `values`."""
+    import tomlkit
+
+    fields = {field.name: field for field in mi.type_info(kind).fields}
+    optional = all(field.default is None for field in fields.values())
+    for name in (list(values) if optional else fields):
+        value = values.get(name)
+        if value is None:
+            continue
+        info, extra = _declared(fields[name].type)
+        if isinstance(info, mi.StructType):
+            members = [_declared(field.type)[0] for field in info.fields]
+            table = tomlkit.table(is_super_table=all(isinstance(m, mi.StructType) for m in members))
+            if not table.is_super_table() and _doc(info.cls):
+                table.comment(_doc(info.cls))
+            _write_table(table, info.cls, value)
+            container.add(name, table)
+        else:
+            item = tomlkit.item(value)
+            comment = ", ".join(text for text in (extra.get("unit"), extra.get("doc")) if text)
+            if comment:
+                item.comment(comment)
+            container.add(name, item)
+
+
+def _declared(info):
+    """(the type without its metadata, {"unit", "doc"}) of a field's type; `x | None` is x."""
+    extra = {}
+    while isinstance(info, mi.Metadata):
+        extra.update(info.extra or {})
+        if (info.extra_json_schema or {}).get("description"):  # where msgspec keeps Meta(description=...)
+            extra["doc"] = info.extra_json_schema["description"]
+        info = info.type
+    if isinstance(info, mi.UnionType):
+        info = next(t for t in info.types if not isinstance(t, mi.NoneType))
+        return _declared(info)[0], extra
+    return info, extra
 
 
 def update_subject_text(text: str, subject: Subject, *, source: str = "<subject>") -> str:

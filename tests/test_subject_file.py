@@ -48,3 +48,28 @@ def test_updating_a_subject_file_keeps_its_comments_and_layout(default_subject, 
     changed = [line for line in updated.splitlines() if line not in text.splitlines()]
     assert [line.split("=")[0].strip() for line in changed] == ["stiffness", "viscosity"]
     assert "length = 0.430                 # 0.246 H" in updated      # a value's spelling is kept
+
+
+def test_the_written_file_follows_the_declared_schema(default_subject):
+    """`dump_subject` writes what `SubjectTable` declares: its keys in their order, each with its
+    unit and doc as a comment, the effects in the subject's order; tomllib reads it back."""
+    import tomlkit
+    from msgspec import inspect as mi
+
+    from fesloop.leg.subject_file import MuscleTable, SegmentTable, SubjectTable
+
+    subject = default_subject.with_effect(EffectConfig("stretch_reflex", (("threshold", 0.4), ("gain", 1.5),
+                                                                          ("delay", 0.05))))
+    subject = subject.with_effect(EffectConfig("joint_friction", (("hip_torque", 0.2), ("knee_torque", 0.1),
+                                                                  ("smoothing_velocity", 0.05))))
+    text = dump_subject(subject)
+    assert parse_subject(tomllib.loads(text)) == subject
+    document = tomlkit.parse(text)
+    assert list(document) == [field.name for field in mi.type_info(SubjectTable).fields]
+    assert list(document["effects"]) == ["stretch_reflex", "joint_friction"]  # not the registry's order
+    for table, kind in ((document["shank"], SegmentTable), (document["muscles"]["knee_extensor"], MuscleTable)):
+        assert list(table) == [field.name for field in mi.type_info(kind).fields]
+    assert document["shank"]["mass"].trivia.comment == "# kg"
+    assert document["shank"]["length"].trivia.comment == "# m, joint to joint"
+    assert "a0 N m" in document["muscles"]["knee_extensor"]["torque_angle"].trivia.comment
+    assert "Eq. 5" in text.split("[thigh]")[1].splitlines()[0]  # the table's own doc on its header
