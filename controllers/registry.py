@@ -47,7 +47,8 @@ from fesloop.controllers.pid_feedforward import PIDFeedforwardConfig, PIDFeedfor
 from fesloop.errors import UserError
 from fesloop.schema import Table, check_finite, error, parse
 
-__all__ = ["build_controller", "parse_controller", "register_controller", "known_controllers", "ContractGuard",
+__all__ = ["build_controller", "parse_controller", "register_controller", "known_controllers", "controller_tables",
+           "ContractGuard",
            "ControllerSpec", "ENTRY_POINT_GROUP"]
 
 ENTRY_POINT_GROUP = "fesloop.controllers"
@@ -68,6 +69,11 @@ def register_controller(name: str, factory: Factory, *, config: type | None = No
     if name in _REGISTRY and not replace:
         raise ValueError(f"register_controller: {name!r} is already registered")
     _REGISTRY[name] = (factory, config)
+
+
+def controller_tables() -> dict[str, type | None]:
+    """Each registered name's parameter `Table` (None: registered without one)."""
+    return {name: config for name, (_, config) in _REGISTRY.items()}
 
 
 def known_controllers() -> list[str]:

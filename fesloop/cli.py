@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("run", "run a session: start the nodes on loopback Zenoh, record, summarise"),
     "node": ("node", "run one node alone (plant, controller, stimulator, recorder)"),
     "keys": ("keys", "make a secured session's credentials: a throw-away CA, a certificate, key and password per node"),
+    "schema": ("schema", "write the JSON Schema of the session config or the subject file, for editors to check them"),
     "swap": ("swap", "swap the controller of a running session, without a bump"),
     "simulate": ("simulate", "drive a subject model with a trial's inputs, offline"),
     "fit": ("fit", "fit a subject's passive and muscle parameters from pull, drop or isokinetic tests"),

@@ -34,7 +34,10 @@ from msgspec import Meta, inspect as mi
 
 from fesloop.errors import UserError
 
-__all__ = ["Table", "number", "integer", "parse", "check_finite", "invalid", "error", "unknown_key", "read_toml"]
+__all__ = ["Table", "number", "integer", "parse", "check_finite", "invalid", "error", "unknown_key", "read_toml",
+           "json_schema", "JSON_SCHEMA_DIALECT"]
+
+JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"  # what msgspec writes (prefixItems, $defs)
 
 
 class Table(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -108,6 +111,14 @@ def parse(kind: type, data, *, source: str, table: str = ""):
         return msgspec.convert(data, kind)
     except msgspec.ValidationError as err:
         raise _user_error(str(err), info, data, source, table) from None
+
+
+def json_schema(kind: type, title: str) -> dict:
+    """The JSON Schema of a TOML file whose top-level table is `kind`, from its declaration
+    (msgspec's: bounds, defaults, docs, and ``additionalProperties: false`` for every `Table`),
+    for editors to check config files with. What a ``__post_init__`` checks across fields is
+    not in it: `parse` stays the authority."""
+    return {"$schema": JSON_SCHEMA_DIALECT, "title": title, **msgspec.json.schema(kind)}
 
 
 def check_finite(data, *, source: str, table: str = "") -> None:

@@ -32,7 +32,7 @@ from fesloop.leg.parameters import (JOINTS, MUSCLES, EffectConfig, Muscle, Muscl
                                     PassiveJoint, Segment, Subject)
 from fesloop.schema import Table, invalid, number, parse, read_toml
 
-__all__ = ["load_subject", "parse_subject", "dump_subject", "save_subject", "update_subject_text",
+__all__ = ["load_subject", "parse_subject", "dump_subject", "save_subject", "update_subject_text", "subject_schema",
            "default_subject_path", "SubjectTable"]
 
 Finite = number()
@@ -110,6 +110,13 @@ class SubjectTable(Table):
     passive: PassiveTable
     muscles: MusclesTable
     effects: EffectsTable = EffectsTable()
+
+
+def subject_schema() -> dict:
+    """The JSON Schema of a subject file, from `SubjectTable` (`fesloop schema subject`)."""
+    from fesloop.schema import json_schema
+
+    return json_schema(SubjectTable, "fesloop subject file")
 
 
 def default_subject_path() -> Path:

@@ -47,7 +47,7 @@ from fesloop.nodes.endpoints import check_endpoints
 from fesloop.nodes.scheduling import MAX_PRIORITY
 from fesloop.schema import Table, integer, number, parse, read_toml
 
-__all__ = ["SessionConfig", "PlantSettings", "RecorderSettings", "load_session", "MODES"]
+__all__ = ["SessionConfig", "PlantSettings", "RecorderSettings", "load_session", "session_schema", "MODES"]
 
 MODES = ("lockstep", "realtime")
 DEFAULT_REALTIME_PRIORITY = 50  # ros2_control's controller manager asks for the same
@@ -109,8 +109,9 @@ class ZenohTable(Table, frozen=True):
     config_file: str = ""                      # a JSON5 Zenoh config
     mode: Literal["peer", "client"] = "peer"
     gossip: bool = True                        # find the other peers through the first one reached
-    # mutual TLS and user-password authentication with the credentials in `keys`; every
-    # endpoint tls/ (the default listen becomes tls/127.0.0.1:0); access control is config_file's
+    # mutual TLS and user-password authentication with the credentials in `keys`; every endpoint
+    # tls/ (the default listen becomes tls/127.0.0.1:0); the access control is derived from the
+    # nodes' ports (fesloop.nodes.access_control) and replaces any in config_file
     secure: bool = False
     keys: str = "keys"   # relative to the config file if given, else to the working directory (as recordings/)
 
@@ -277,3 +278,36 @@ def build_stimulator(config: SessionConfig):
     from fesloop.nodes.stimulation import StimulatorCore
 
     return StimulatorCore(config.stimulator_config)
+
+
+def session_schema() -> dict:
+    """The JSON Schema of a session config file, from the declarations that parse it:
+    `SessionTable` with the owners' tables in place of the ones it leaves to them ([stimulator]:
+    `StimulatorConfig`, [reference]: `ReferenceTable`, [controller]: each registered
+    controller's parameter table, tagged by ``type``). A controller from a plugin
+    (``"package.module:Class"`` or an entry point) declares its own parameters: only its
+    ``type`` is checked (it is not a registered name)."""
+    from fesloop.controllers.reference import ReferenceTable
+    from fesloop.controllers.registry import controller_tables
+    from fesloop.nodes.stimulation import StimulatorConfig
+    from fesloop.schema import json_schema
+
+    tables = controller_tables()
+    tagged = [msgspec.defstruct(f"controller.{name}", [], bases=(config,), tag_field="type", tag=name, frozen=True,
+                                forbid_unknown_fields=True, kw_only=True)
+              for name, config in tables.items() if config is not None]
+    session_file = msgspec.defstruct("SessionFile", [
+        ("controller", Union[tuple(tagged)], msgspec.field(default=None)),  # optional here; `run` wants one
+        ("reference", ReferenceTable, ReferenceTable()),
+        ("stimulator", StimulatorConfig, StimulatorConfig())], bases=(SessionTable,), frozen=True,
+        forbid_unknown_fields=True, kw_only=True)
+    schema = json_schema(session_file, "fesloop session config")
+    session = schema["$defs"]["SessionFile"]
+    session["description"] = SessionTable.__doc__.split(";")[0] + " (README, \"Session config\")."
+    registered = session["properties"]["controller"]
+    registered.pop("default", None)
+    plugin = {"type": "object", "required": ["type"], "properties": {"type": {
+        "type": "string", "minLength": 1, "not": {"enum": list(tables)},
+        "description": "a plugin: \"package.module:Class\" or an entry point's name (its parameters are its own)"}}}
+    session["properties"]["controller"] = {"anyOf": [registered, plugin]}
+    return schema
