@@ -175,7 +175,9 @@ def dump_subject(subject: Subject) -> str:
 
 
 def _doc(kind: type) -> str:
-    return (kind.__dict__.get("__doc__") or "").strip().splitlines()[0] if kind.__dict__.get("__doc__") else ""
+    """The first line of a table's own docstring (not one inherited from `Table`)."""
+    doc = kind.__dict__.get("__doc__")
+    return doc.strip().splitlines()[0] if doc else ""
 
 
 def _write_table(container, kind: type, values: dict) -> None:
