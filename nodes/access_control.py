@@ -8,6 +8,7 @@ person running the session: the launcher's own session and `fesloop swap`) is de
 the operator (`fesloop.nodes.credentials.HUB_IDENTITY`): it may put the e-stop and ask the queryables, nothing else. The replayer may put the
 recorded topics only under ``replay/<namespace>/`` (`fesloop.nodes.replayer.DEFAULT_PREFIX`),
 keys no node of the session reads: a replay never commands a live stimulator under its own name.
+The viewer (`fesloop run --live`) reads and declares its token; it puts nothing.
 
 Subjects are certificate common names (`fesloop keys` makes a certificate per identity, named
 after it; the TLS links are mutual, so each side knows the other's name). Every node applies the
@@ -46,6 +47,7 @@ def access_control(namespace: str = "leg", ports=None) -> dict:
     """
     from fesloop.nodes.node import PORTS
     from fesloop.nodes.replayer import DEFAULT_PREFIX, NODE_NAME as REPLAYER  # its identity is its bus name
+    from fesloop.nodes.viewer import NODE_NAME as VIEWER  # reads the session for Foxglove; puts nothing
 
     ports = PORTS if ports is None else ports
     ns = check_namespace(namespace)
@@ -64,15 +66,18 @@ def access_control(namespace: str = "leg", ports=None) -> dict:
     puts = {name: [f"{ns}/{TOPICS[cls]}" for cls in port.outputs] for name, port in ports.items()}
     puts[OPERATOR] = [f"{ns}/{TOPICS[EStop]}"]
     puts[REPLAYER] = [f"{replay}/{key}" for key in TOPICS.values()]
+    puts[VIEWER] = []
     tokens = {name: [f"{ns}/@node/{name}"] for name in ports}
     tokens[OPERATOR] = [f"{ns}/@node/{node}" for node in OPERATOR_NODES]
     tokens[REPLAYER] = [f"{replay}/@node/{REPLAYER}"]
+    tokens[VIEWER] = [f"{ns}/@node/{VIEWER}"]
     unwritten = [key for key in TOPICS.values() if not any(f"{ns}/{key}" in keys for keys in puts.values())]
     if unwritten:
         raise ValueError(f"no identity may put {', '.join(unwritten)}: declare its writer in the nodes' ports")
     policies = []
     for name in puts:
-        own = [_rule(f"{name} puts", ["put"], puts[name]), _rule(f"{name} alive", ["liveliness_token"], tokens[name])]
+        own = [_rule(f"{name} puts", ["put"], puts[name])] if puts[name] else []
+        own.append(_rule(f"{name} alive", ["liveliness_token"], tokens[name]))
         serves = ports[name].serves if name in ports else ()
         if serves:
             own.append(_rule(f"{name} answers", ["declare_queryable", "reply"], [f"{ns}/{key}" for key in serves]))

@@ -30,7 +30,7 @@ from fesloop.errors import UserError
 __all__ = ["IDENTITIES", "HUB_IDENTITY", "Credentials", "credentials_of", "make_keys", "has_keys",
            "PASSWORDS_FILE", "CA_FILE", "check_valid"]
 
-IDENTITIES = ("plant", "controller", "stimulator", "recorder", "operator", "replayer")
+IDENTITIES = ("plant", "controller", "stimulator", "recorder", "operator", "replayer", "viewer")
 """Whom `fesloop keys` makes credentials for: the loop's nodes, the operator (e-stop, swap) and
 `fesloop replay` (only under replay/: `fesloop.nodes.access_control`)."""
 HUB_IDENTITY = "operator"

@@ -1,6 +1,6 @@
 """A secured session's access control, derived from the nodes' declared ports: for namespace
 "leg" it allows exactly what the hand-written file it replaced allowed (tests/data), plus the
-replayer under replay/leg/; another namespace gets the same rules under its own keys; every topic
+replayer under replay/leg/ and the viewer's reading; another namespace gets the same rules under its own keys; every topic
 is put by exactly the identities that declare it; Zenoh takes the rules, and they replace a
 config file's own."""
 
@@ -41,7 +41,13 @@ def _replay_part(entries):
 
 def test_leg_allows_exactly_what_the_hand_written_file_did_and_the_replayer_under_replay():
     old = allowed(json.loads(zenoh.Config.from_file(str(OLD)).get_json("access_control")))  # Zenoh parses JSON5
-    new = allowed(access_control("leg"))
+    everything = allowed(access_control("leg"))
+    viewer = {entry for entry in everything if entry[0] == "viewer"}
+    # the viewer (fesloop run --live) reads: it subscribes, looks for nodes, declares its token, puts nothing
+    assert not {entry for entry in viewer if entry[1] == "ingress" and entry[2] in ("put", "query", "reply")}
+    assert {("viewer", "ingress", "liveliness_token", "leg/@node/viewer"),
+            ("viewer", "ingress", "declare_subscriber", "leg/**")} <= viewer
+    new = everything - viewer
     replay = _replay_part(new)
     assert new - replay == old
     # what the replayer adds, all of it: it may put the recorded topics under replay/leg/ only (never a
