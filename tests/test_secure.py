@@ -260,6 +260,6 @@ def test_only_the_operator_stops_or_swaps(attacked):
     assert attacked["stimulator"]["counters"]["estops"] == 0  # the guest's and the controller's e-stops: dropped
     assert "stopped" not in attacked["states"]
     code, out, err = attacked["swapped"]["operator"]
-    assert code == 0 and "swapped pid -> pid" in out, err
+    assert code == 0 and "swapped pid+feedforward -> pid" in out, err
     code, out, err = attacked["swapped"]["guest"]
     assert code == 2 and "no controller host reachable" in err, (out, err)
