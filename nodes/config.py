@@ -8,10 +8,13 @@
     namespace = "leg"          # topic prefix
     realtime_priority = 50     # SCHED_FIFO priority of plant, controller, stimulator; 0 = normal
                                # scheduling (refused without the privilege: see nodes.scheduling)
+    rejoin_s = 0               # realtime: how long `fesloop run` waits for a lost node restarted
+                               # by hand; 0 = a lost node ends the session at once
 
     [plant]        model (the "truth" leg, default: the top-level model), max_step_s,
                    initial_hip_deg, initial_knee_deg, noise_deg (goniometer noise, 1 sigma),
-                   quantisation_deg, seed, stim_timeout_ms (lockstep wait), start_timeout_s
+                   quantisation_deg, seed, stim_timeout_ms (how long stimulation holds),
+                   state_timeout_ms (how old a joint state may be), start_timeout_s
     [controller]   type = "pid" | "package.module:Class" | ..., and its parameters
     [reference]    [reference.hip], [reference.knee]: see fesloop.controllers.reference
     [stimulator]   backend = "sim", and the stimulator's calibration and limits
@@ -42,7 +45,7 @@ from msgspec import Meta
 from fesloop.leg.simulation import DEFAULT_MAX_STEP
 from fesloop.nodes.bus import ZenohSettings
 from fesloop.nodes.scheduling import MAX_PRIORITY
-from fesloop.schema import Table, integer, number, parse, read_toml
+from fesloop.schema import Table, error, integer, number, parse, read_toml
 
 __all__ = ["SessionConfig", "PlantSettings", "RecorderSettings", "load_session", "MODES"]
 
@@ -60,7 +63,15 @@ class PlantSettings(Table, frozen=True):
     noise_deg: number(ge=0, le=20, unit="deg", doc="goniometer noise, 1 sigma") = 0.0
     quantisation_deg: number(ge=0, le=10, unit="deg") = 0.0
     seed: integer(ge=0) = 0
-    stim_timeout_ms: number(gt=0, unit="ms", doc="lockstep: how long the plant waits for stimulation") = 1000.0
+    # The plant's own stimulation timeout, as a stimulator device's watchdog: a stimulation
+    # held this long with no newer one is dropped and the leg gets zero (realtime); in
+    # lockstep it is how long the plant waits for the answer to a tick (then zero, the same rule).
+    stim_timeout_ms: number(gt=0, unit="ms", doc="how long the plant holds a stimulation without a newer one") = 1000.0
+    # The controller host's freshness rule (`fesloop.nodes.controller_host`): no joint state for
+    # this long, or one this old, and it commands zero. Lockstep adds stim_timeout_ms (a
+    # lockstep plant may wait that long for an answer before its next state).
+    state_timeout_ms: number(gt=0, le=10_000, unit="ms",
+                             doc="the oldest joint state the controller acts on; none for this long: zero") = 50.0
     start_timeout_s: number(gt=0, unit="s", doc="how long a node waits for its peers") = 60.0
 
     @property
@@ -119,6 +130,8 @@ class SessionTable(Table, frozen=True):
     namespace: Annotated[str, Meta(pattern=r"^[^*$?#@ /]([^*$?#@ ]*[^*$?#@ /])?$",
                                    extra={"expected": "a Zenoh key prefix without wildcards, e.g. 'leg'"})] = "leg"
     realtime_priority: integer(ge=0, le=MAX_PRIORITY) = DEFAULT_REALTIME_PRIORITY
+    rejoin_s: number(ge=0, le=3600, unit="s", doc="realtime: how long `fesloop run` waits for a lost node "
+                     "restarted by hand") = 0.0
     plant: PlantSettings = PlantSettings()
     controller: dict = {}
     reference: dict = {}
@@ -153,6 +166,7 @@ class SessionConfig:
     reference_config: object = None      # fesloop.controllers.reference.ReferenceTable
     controller_spec: object = None       # fesloop.controllers.registry.ControllerSpec (None: not checked)
     subjects: dict = None                # {subject file: Subject}, loaded once (None: not loaded)
+    rejoin_s: float = 0.0                # realtime: how long `fesloop run` waits for a lost node (s)
 
     @property
     def period_s(self) -> float:
@@ -229,7 +243,11 @@ def load_session(path: str | Path, *, check_parts: bool = True) -> SessionConfig
                            realtime_priority=top.realtime_priority, plant=plant, controller=top.controller,
                            reference_table=top.reference, stimulator=top.stimulator,
                            stimulator_backend=stimulator.backend, recorder=recorder, zenoh=zenoh_settings,
-                           stimulator_config=stimulator, reference_config=parse_reference(top.reference, source=source))
+                           stimulator_config=stimulator, reference_config=parse_reference(top.reference, source=source),
+                           rejoin_s=top.rejoin_s)
+    if plant.state_timeout_ms < 2e3 / top.rate_hz:  # shorter, and one late tick would stop the loop
+        raise error(source, "plant.state_timeout_ms", f"at least two periods ({2e3 / top.rate_hz:g} ms at "
+                    f"{top.rate_hz:g} Hz)", plant.state_timeout_ms)
     if check_parts:
         from fesloop.controllers.registry import parse_controller
         from fesloop.leg import load_subject

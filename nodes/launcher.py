@@ -11,12 +11,25 @@ recording is always finished and the summary always printed.
 
 While the session runs, the launcher reads the plant's 1 Hz diagnostics and prints a progress
 line at the first one (the loop is ticking) and then every `PROGRESS_PERIOD_S`.
+
+A lost node: the launcher watches each node's process and its liveliness token (`_Watch`). A
+node whose process ended (killed, crashed) or whose token went away while its process lives on
+(frozen, or cut off: Zenoh drops a silent peer after `LEASE_MS`) is named with the reason, and
+the session is ended safely: a node that stopped answering is killed (it cannot stop cleanly,
+and resumed it would act on stale messages), then stimulation goes to zero first (the
+controller is stopped, then the stimulator, which publishes zero on its way out), then the
+plant and the recorder; `fesloop run` then exits 1. In realtime, with ``rejoin_s`` > 0, a lost
+controller, stimulator or recorder may instead be restarted by hand within that time, with the
+command the launcher prints (the endpoints it was started with: the nodes it had reached redial
+it); the session goes on when its token is back. The plant owns the session's clock: its loss
+always ends the session.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -25,8 +38,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import zenoh
+
 from fesloop.msgs import DecodeError, Diagnostics, decode
-from fesloop.nodes.bus import NodeBus, ZenohSettings, free_ports
+from fesloop.nodes.bus import LEASE_MS, NodeBus, ZenohSettings, free_ports
 from fesloop.nodes.config import SessionConfig, load_session
 from fesloop.nodes.endpoints import endpoint_arguments
 from fesloop.nodes.node import START_ORDER
@@ -36,6 +51,10 @@ __all__ = ["Launch", "launch", "say"]
 
 STOP_TIMEOUT_S = 15.0
 PROGRESS_PERIOD_S = 10.0
+# A token gone while the process runs: a node stopping normally exits within this; one that is
+# still there after it stopped answering (a stopped process, state T, is known at once)
+SILENT_GRACE_S = LEASE_MS / 1e3
+SAFE_STOP_ORDER = ("controller", "stimulator", "plant", "recorder")  # stimulation to zero first
 
 
 def say(text: str) -> None:
@@ -53,6 +72,8 @@ class Launch:
     interrupted: bool = False
     stdout: dict[str, str] = field(default_factory=dict)
     plant_diagnostics: dict | None = None  # the last diagnostics the plant published (its final one)
+    lost: dict[str, str] = field(default_factory=dict)  # nodes lost (and not back): name -> why
+    rejoined: list[str] = field(default_factory=list)  # nodes restarted by hand that came back
 
 
 def _node_command(name: str, config: SessionConfig, listen: str, connect: list[str]) -> list[str]:
@@ -82,26 +103,47 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
                  "realtime_priority = 0 in the config asks for that and silences this line")
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     processes: dict[str, subprocess.Popen] = {}
+    commands: dict[str, list[str]] = {}
     readers: dict[str, threading.Thread] = {}
     try:
         with NodeBus("launcher", ZenohSettings(listen=(hub,), connect=(), gossip=False), namespace=config.namespace,
                      subscribes=("diagnostics",)) as bus:
             for index, name in enumerate(names):
                 connect = [hub] + [endpoints[earlier] for earlier in names[:index]]
+                commands[name] = _node_command(name, config, endpoints[name], connect)
                 processes[name] = subprocess.Popen(
-                    _node_command(name, config, endpoints[name], connect), stdout=subprocess.PIPE, stderr=None,
+                    commands[name], stdout=subprocess.PIPE, stderr=None,
                     text=True, start_new_session=True)  # Ctrl-C reaches the launcher only; it stops them in order
                 readers[name] = _collect_output(processes[name], result.stdout, name)
             progress(f"session {config.name}: {config.mode} at {config.rate_hz:g} Hz for {config.duration_s:g} s")
             progress("  nodes: " + ", ".join(f"{name} {endpoints[name]}" for name in names))
             plant = processes["plant"]
+            watch = _Watch(bus, processes)
+            rejoin_s = config.rejoin_s if config.mode == "realtime" else 0.0
+            waiting: dict[str, float] = {}  # lost nodes that may rejoin: name -> monotonic deadline
             next_progress_s = 0.0
-            while plant.poll() is None:
-                failed = [n for n, p in processes.items() if n != "plant" and p.poll() is not None]
-                if failed:
-                    progress(f"node {failed[0]} stopped early (exit {processes[failed[0]].returncode}); "
-                             "ending the session")
-                    stop_requested.set()
+            while plant.poll() is None or plant.returncode != 0:
+                lost, rejoined = watch.changes()
+                for name in rejoined:
+                    waiting.pop(name, None)
+                    result.lost.pop(name, None)
+                    result.rejoined.append(name)
+                    progress(f"node {name} rejoined the session (stop it yourself at the end: the launcher did "
+                             "not start it)")
+                for name, why in lost.items():
+                    result.lost[name] = why
+                    progress(f"node {name} lost: {why}")
+                    if rejoin_s > 0 and name != "plant":
+                        _kill(processes[name])  # frozen: free its endpoint; it must not resume
+                        waiting[name] = time.monotonic() + rejoin_s
+                        progress(f"  waiting {rejoin_s:g} s for it to rejoin; restart it with: "
+                                 f"{_restart_command(commands[name])}")
+                if any(name not in waiting for name in result.lost) or \
+                        any(time.monotonic() > deadline for deadline in waiting.values()):
+                    progress(f"ending the session: {', '.join(result.lost)} lost; stimulation to zero first "
+                             "(controller, then stimulator), then the rest")
+                    _end_safely(processes, result.lost, watch.ever_alive)
+                    break
                 if stop_requested.is_set():
                     _stop(plant)
                     break
@@ -112,6 +154,7 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
                     if time.monotonic() >= next_progress_s and not diagnostics["counters"].get("final"):
                         progress(_progress_line(diagnostics, config))
                         next_progress_s = time.monotonic() + PROGRESS_PERIOD_S
+            watch.close()
             _wait(plant)
             time.sleep(0.2)  # let the last answers and diagnostics reach the recorder
             while (inbound := bus.inbox.get(0)) is not None:  # the plant's final diagnostics
@@ -136,6 +179,100 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
             result.recording = Path(line.removeprefix("recording: ").strip())
             break
     return result
+
+
+class _Watch:
+    """Which of the launched nodes are alive: their processes, and their liveliness tokens as
+    the launcher's session sees them (every node connects to it)."""
+
+    def __init__(self, bus: NodeBus, processes: dict[str, subprocess.Popen]):
+        self.processes = processes
+        self.prefix = bus.liveliness_key("")
+        self.tokens = bus.session.liveliness().declare_subscriber(bus.liveliness_key("*"),
+                                                                  zenoh.handlers.FifoChannel(256), history=True)
+        self.alive: set[str] = set()  # token seen and not gone
+        self.ever_alive: set[str] = set()
+        self.silent: dict[str, float] = {}  # token gone, process running: name -> when
+        self.lost: set[str] = set()
+        self.replaced: set[str] = set()  # restarted by hand: the launcher's process is not it
+
+    def changes(self) -> tuple[dict[str, str], list[str]]:
+        """(nodes lost since the last call: name -> why, nodes back since the last call)."""
+        lost, back = {}, []
+        while (sample := self.tokens.try_recv()) is not None:
+            name = str(sample.key_expr)[len(self.prefix):]
+            if name not in self.processes:
+                continue
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.alive.discard(name)
+                self.silent[name] = time.monotonic()
+            else:
+                self.alive.add(name)
+                self.ever_alive.add(name)
+                self.silent.pop(name, None)
+                if name in self.lost:
+                    self.lost.discard(name)
+                    self.replaced.add(name)
+                    back.append(name)
+        for name, process in self.processes.items():
+            if name in self.lost:
+                continue
+            mine = name not in self.replaced
+            if mine and process.poll() is not None and not (name == "plant" and process.returncode == 0):
+                lost[name] = _exit_reason(process.returncode)
+            elif name in self.silent and not (mine and process.poll() is not None):
+                if mine and _stopped(process.pid):
+                    lost[name] = "it is stopped (SIGSTOP, state T): frozen, it answers nothing"
+                elif time.monotonic() - self.silent[name] > SILENT_GRACE_S:
+                    lost[name] = (f"it stopped answering: its liveliness token went away ({LEASE_MS / 1e3:g} s "
+                                  "without a sign of life: frozen, or cut off)")
+        self.lost.update(lost)
+        return lost, back
+
+    def close(self) -> None:
+        self.tokens.undeclare()
+
+
+def _exit_reason(code: int) -> str:
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"its process exited with code {code}"
+
+
+def _stopped(pid: int) -> bool:
+    """Whether process `pid` is stopped by a signal (Linux /proc; elsewhere: not known, False)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0] in ("T", "t")
+    except (OSError, IndexError):
+        return False
+
+
+def _restart_command(command: list[str]) -> str:
+    """A node's command line as a user types it: the same endpoints, so that the nodes it had
+    reached, and those that had reached it (they redial), meet it again."""
+    return shlex.join(["fesloop", *command[command.index("fesloop.cli") + 1:]])
+
+
+def _end_safely(processes: dict[str, subprocess.Popen], lost: dict[str, str], ever_alive: set[str]) -> None:
+    """Kill the lost nodes that still run (they answer nothing) and those not yet alive (still
+    starting, they have nothing to leave safe and see a stop only once started), then stop the
+    rest in `SAFE_STOP_ORDER`, each waited for before the next."""
+    for name in processes:
+        if name in lost or name not in ever_alive:
+            _kill(processes[name])
+    for name in SAFE_STOP_ORDER:
+        if name in processes:
+            _stop(processes[name])
+            _wait(processes[name])
+
+
+def _kill(process: subprocess.Popen) -> None:
+    if process.poll() is None:
+        process.kill()
+        process.wait()
 
 
 def _plant_diagnostics(inbound) -> dict | None:

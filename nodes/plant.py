@@ -12,6 +12,16 @@ is held over [t_k, t_k+1) (zero-order hold), so both clock modes integrate the s
   [t_k, t_k+1) with the latest stimulation received; if the answer to k is not there yet it is
   *late* (counted, never waited for). An answer that never arrives at all is *missed*.
 
+The stimulator lost (killed, frozen, cut off): the plant holds a stimulation for at most
+``stim_timeout_ms`` without a newer one, then applies zero on every channel, as a stimulator
+device does when its own watchdog sees no update in time (a RehaStim 2: about 1.2 s). In
+realtime the age is wall time since the last stimulation arrived; in lockstep a missed answer
+means the plant waited exactly that long, so the same rule gives zero for that tick (the
+stimulation it cannot confirm is not assumed to go on). Counted: ``stim_timeouts`` (times a
+held stimulation was dropped) and ``stim_timeout_tick`` (the tick of the last one). In lockstep
+the session then crawls at one tick per stim_timeout_ms; `fesloop run` notices the lost node
+and ends it (`fesloop.nodes.launcher`).
+
 The 1 Hz diagnostics carry the last second's period, latency and tick-deviation statistics; the
 last message (counters.final = 1) carries the whole session's counts and the state-to-stimulation
 latency percentiles (us), measured on this node's monotonic clock.
@@ -44,6 +54,10 @@ class PlantNode(LoopNode):
     def __init__(self, config: SessionConfig, stop, realtime_priority: int = 0):
         super().__init__(config, stop, realtime_priority)
         self.lockstep = config.mode == "lockstep"
+        self.stim_timeout_ns = int(config.plant.stim_timeout_ms * 1e6)
+        self.stim_received_ns = time.monotonic_ns()  # monotonic arrival of the newest stimulation
+        self.stim_timeouts = 0
+        self.stim_timeout_tick: int | None = None
         self.wake_period_s = min(0.02, config.plant.stim_timeout_ms / 4e3)
         self.step = PlantStep(config)
         self.ticks_published = 0
@@ -80,11 +94,20 @@ class PlantNode(LoopNode):
             self.answered.add(stim.tick)
             self.latencies_ns.append(inbound.receive_monotonic_ns - self.sent_ns[stim.tick])
         self.step.hold(stim)
+        self.stim_received_ns = inbound.receive_monotonic_ns
         return stim
+
+    def drop_stimulation(self) -> None:
+        """No stimulation for stim_timeout_ms: zero from this tick on (see the module docstring)."""
+        if self.step.release():
+            self.stim_timeouts += 1
+            self.stim_timeout_tick = self.step.tick
 
     def diagnostics(self, final: bool = False) -> Diagnostics:
         counters = {"ticks": self.ticks_published, "answered": len(self.answered), "final": int(final),
-                    "realtime_priority": self.realtime_priority}
+                    "realtime_priority": self.realtime_priority, "stim_timeouts": self.stim_timeouts}
+        if self.stim_timeout_tick is not None:
+            counters["stim_timeout_tick"] = self.stim_timeout_tick
         # the 1 Hz messages describe the last interval, the final one the whole session: over the
         # whole session so far, the percentiles cost 9 ms a second after a minute at 500 Hz
         series = (self.latencies_ns, self.deviation_ns, self.period_ns)
@@ -103,6 +126,7 @@ class PlantNode(LoopNode):
         super().activate(bus)
         self.started_unix = time.time()  # printed: benchmarks read the nodes' CPU over the loop's span
         self.started = time.perf_counter()
+        self.stim_received_ns = time.monotonic_ns()
         if self.lockstep:
             self.publish_state(self.step.start())
         else:
@@ -121,6 +145,7 @@ class PlantNode(LoopNode):
                 inbound = self.bus.receive(deadline - time.monotonic())
                 if inbound is None:
                     self.missed += 1
+                    self.drop_stimulation()
                     break
                 self.take(inbound)
             self.publish_state(self.step.update(None))  # the levels held are the answer's
@@ -129,6 +154,8 @@ class PlantNode(LoopNode):
         self._wait_until(target_ns)
         if tick not in self.answered:
             self.late += 1
+        if time.monotonic_ns() - self.stim_received_ns > self.stim_timeout_ns:
+            self.drop_stimulation()
         state = self.step.update(None)
         self.deviation_ns.append(time.monotonic_ns() - target_ns)
         self.publish_state(state)

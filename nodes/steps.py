@@ -54,9 +54,16 @@ class PlantStep:
         """Hold `stimulation`'s levels from the next `update` on."""
         self.levels = np.array([getattr(stimulation, muscle).level for muscle in MUSCLES])
 
+    def release(self) -> bool:
+        """Zero on every channel from the next `update` on, as a stimulator device does when its
+        own watchdog sees no update in time; True if anything was held (False: already zero)."""
+        held = bool(self.levels.any())
+        self.levels = np.zeros(len(MUSCLES))
+        return held
+
     def update(self, stimulation: Stimulation | None) -> JointState:
-        """Hold `stimulation` (None: the last one held, an answer missed) over one period and
-        return the joint state of the next tick."""
+        """Hold `stimulation` (None: whatever is held, see `hold` and `release`) over one period
+        and return the joint state of the next tick."""
         if stimulation is not None:
             self.hold(stimulation)
         self.plant.advance(self.levels)
@@ -82,6 +89,9 @@ class ControllerStep:
 
     Time for the controller is the tick's model time (tick / rate_hz), never the wall clock.
     `swap` replaces the controller between two updates, bumpless (seeded from the last levels).
+    `zero` is the command its host sends when the joint states stop (see
+    `fesloop.nodes.controller_host`): zero on every muscle, and the controller starts again
+    from rest at the next joint state.
     """
 
     def __init__(self, config: SessionConfig):
@@ -93,6 +103,7 @@ class ControllerStep:
         self._warm_up(config)
         self.answered = 0
         self.swaps = 0
+        self.zeros = 0
         self.last_tick = 0
         self.last_levels = np.zeros(len(MUSCLES))
 
@@ -122,6 +133,18 @@ class ControllerStep:
                                 acceleration=reference.knee_acceleration))
         self.answered += 1
         return activation, reference_message
+
+    def zero(self, reason: str) -> Activation:
+        """Zero on every muscle, answering the last tick answered; `reason` (e.g.
+        ``state_timeout``) is the one internal it carries, so a recording says why. The
+        controller is reset and seeded from rest: what it had integrated belongs to states it
+        will not see again."""
+        self.controller.reset()
+        self.last_levels = np.zeros(len(MUSCLES))
+        self.controller.seed_from(self.last_levels.copy())
+        self.zeros += 1
+        return Activation(seq=0, stamp_ns=0, tick=self.last_tick, controller=self.controller.name, hip_flexor=0.0,
+                          hip_extensor=0.0, knee_flexor=0.0, knee_extensor=0.0, internals={reason: 1.0})
 
     def swap(self, request: bytes) -> ControllerSwap:
         """Switch to the controller `request` describes (JSON of a [controller] table), or

@@ -20,10 +20,10 @@ from fesloop.nodes.endpoints import endpoint_arguments
 class Peer:
     """The test's side of the bus: publish raw payloads, collect samples per topic."""
 
-    def __init__(self, port: int, namespace: str = "leg"):
+    def __init__(self, port: int, namespace: str = "leg", connect: tuple[str, ...] = ()):
         self.endpoint = f"tcp/127.0.0.1:{port}"
         self.namespace = namespace
-        self.session = zenoh.open(zenoh_config(ZenohSettings(listen=(self.endpoint,), gossip=False)))
+        self.session = zenoh.open(zenoh_config(ZenohSettings(listen=(self.endpoint,), connect=connect, gossip=False)))
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._subscriber = self.session.declare_subscriber(
             f"{namespace}/**", lambda s: self.inbox.put((str(s.key_expr)[len(namespace) + 1:], s.payload.to_bytes(),
@@ -74,8 +74,9 @@ class Peer:
 
 
 @contextmanager
-def open_peer():
-    peer = Peer(free_port())
+def open_peer(connect: tuple[str, ...] = ()):
+    """A `Peer` on a free port, connecting to `connect` (nodes already listening) too."""
+    peer = Peer(free_port(), connect=connect)
     try:
         yield peer
     finally:

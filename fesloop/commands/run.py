@@ -3,7 +3,8 @@
 Starts the nodes as processes on loopback Zenoh (see `fesloop.nodes.launcher`), records the
 session to MCAP, and prints ticks, tracking RMS per joint, late/missed counts, latency p50/p99
 and the recording's path. SIGINT/SIGTERM end the session early; the recording is still
-finished and the summary still printed.
+finished and the summary still printed. A node lost during the session (killed, crashed,
+frozen; see `fesloop.nodes.launcher`) ends it early, and the exit status is 1.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     summary = run_session(args.config, json_path=args.json)
+    if summary.get("lost_nodes"):
+        return 1
     return 0 if summary.get("complete") or summary.get("interrupted") else 1
 
 
@@ -44,9 +47,14 @@ def run_session(config_path, *, json_path=None, progress=None) -> dict:
                         f"(node exit codes: {result.exit_codes}); see the messages above")
     summary["interrupted"] = result.interrupted
     summary["exit_codes"] = result.exit_codes
+    summary["lost_nodes"] = result.lost
+    summary["rejoined_nodes"] = result.rejoined
     progress(format_summary(summary))
     if result.interrupted:
         progress("  (interrupted: the session ended early)")
+    for name, why in result.lost.items():
+        print(f"fesloop run: node {name} lost ({why}); the session was ended early, stimulation to zero first",
+              file=sys.stderr)
     if failed:
         print(f"fesloop run: nodes exited with errors: {failed}", file=sys.stderr)
     if json_path:
