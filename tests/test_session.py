@@ -137,6 +137,9 @@ BAD_CONFIGS = [
     ("[controller]\ntype = 'no.such.module:Thing'", "controller.type: expected a module that imports"),
     ("[controller]\ntype = 'pid'\n[controller.knee]\nkp = -1", "controller.knee.kp: expected a number >= 0"),
     ("[stimulator]\nwatchdog_ms = 0", "stimulator.watchdog_ms"),
+    ("[plant]\nstate_timeout_ms = 15", "plant.state_timeout_ms: expected at least two periods (20 ms at 100 Hz), "
+                                      "got 15"),
+    ("rejoin_s = -1", "rejoin_s: expected a number in [0, 3600] (s), got -1"),
 ]
 
 
@@ -165,7 +168,8 @@ def test_a_bad_config_through_the_console_script_is_exit_2(tmp_path):
     assert completed.returncode == 2, completed.stderr
     assert completed.stderr.strip() == (f"fesloop run: error: {path}: plant.noise: expected one of model, max_step_s, "
                                         "initial_hip_deg, initial_knee_deg, noise_deg, quantisation_deg, seed, "
-                                        "stim_timeout_ms, start_timeout_s, got an unknown key (did you mean noise_deg?)")
+                                        "stim_timeout_ms, state_timeout_ms, start_timeout_s, got an unknown key (did you mean "
+                                        "noise_deg?)")
 
 
 @pytest.mark.bus
