@@ -17,7 +17,8 @@ Freshness (``[plant] state_timeout_ms``, T): a joint state older than T when the
 ``stale``. A backlog (this node was frozen, or the link stalled) is stale states. When no fresh
 joint state has come for T, the host publishes one activation of zero on every muscle (its
 internals say ``state_timeout``), counted as ``state_timeouts``, resets the controller and says
-nothing more until a fresh state comes. In lockstep T is stim_timeout_ms + state_timeout_ms:
+nothing more until a fresh state comes (none follows the session's last tick, after which the
+states stop by design). In lockstep T is stim_timeout_ms + state_timeout_ms:
 a lockstep plant may wait stim_timeout_ms for an answer before its next state, and an
 activation of zero sent meanwhile would change the session.
 
@@ -62,6 +63,7 @@ class ControllerNode(LoopNode):
         timeout_ms = plant.state_timeout_ms + (plant.stim_timeout_ms if config.mode == "lockstep" else 0.0)
         self.state_timeout_ns = int(timeout_ms * 1e6)
         self.zero_due_ns: int | None = None  # monotonic; None: no command out that a zero must follow
+        self.last_tick = config.ticks  # the plant's last tick (it stops there)
         self.periods: list[int] = []
         self._last_answer_ns = None
 
@@ -89,7 +91,9 @@ class ControllerNode(LoopNode):
         if inbound.receive_ns - state.stamp_ns > self.state_timeout_ns:
             self.stale += 1
             return
-        self.zero_due_ns = inbound.receive_monotonic_ns + self.state_timeout_ns
+        # after the session's last tick the joint states stop by design: no zero follows (the
+        # stimulator's watchdog and its stop end the stimulation, as they always did)
+        self.zero_due_ns = inbound.receive_monotonic_ns + self.state_timeout_ns if state.tick < self.last_tick else None
         activation, reference = self.step.update(state)
         self.publish(activation)
         self.publish(reference)
