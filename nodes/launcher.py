@@ -190,8 +190,7 @@ class _Watch:
         self.prefix = bus.liveliness_key("")
         self.tokens = bus.session.liveliness().declare_subscriber(bus.liveliness_key("*"),
                                                                   zenoh.handlers.FifoChannel(256), history=True)
-        self.alive: set[str] = set()  # token seen and not gone
-        self.ever_alive: set[str] = set()
+        self.ever_alive: set[str] = set()  # token seen once
         self.silent: dict[str, float] = {}  # token gone, process running: name -> when
         self.lost: set[str] = set()
         self.replaced: set[str] = set()  # restarted by hand: the launcher's process is not it
@@ -204,10 +203,8 @@ class _Watch:
             if name not in self.processes:
                 continue
             if sample.kind == zenoh.SampleKind.DELETE:
-                self.alive.discard(name)
                 self.silent[name] = time.monotonic()
             else:
-                self.alive.add(name)
                 self.ever_alive.add(name)
                 self.silent.pop(name, None)
                 if name in self.lost:
@@ -224,8 +221,8 @@ class _Watch:
                 if mine and _stopped(process.pid):
                     lost[name] = "it is stopped (SIGSTOP, state T): frozen, it answers nothing"
                 elif time.monotonic() - self.silent[name] > SILENT_GRACE_S:
-                    lost[name] = (f"it stopped answering: its liveliness token went away ({LEASE_MS / 1e3:g} s "
-                                  "without a sign of life: frozen, or cut off)")
+                    lost[name] = (f"its liveliness token went away and was not back within {SILENT_GRACE_S:g} s "
+                                  "(it stopped, froze or was cut off)")
         self.lost.update(lost)
         return lost, back
 

@@ -257,7 +257,7 @@ def test_stimulator_killed_the_plant_drops_the_stimulation_after_its_own_timeout
     before = stim_timeouts(session)
     injected = session.inject("stimulator", signal.SIGKILL)  # the one started by hand: no child of the launcher
     plant_drops_stimulation(session, injected, before)
-    session.expect("node stimulator lost: it stopped answering", timeout_s=10.0)
+    session.expect("node stimulator lost: its liveliness token went away", timeout_s=10.0)
     session.restart("stimulator")
 
 
