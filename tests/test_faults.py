@@ -68,8 +68,14 @@ class Session:
         threading.Thread(target=self._read, daemon=True).start()
         self.restarted: list[subprocess.Popen] = []
         self.last_stim: Stimulation | None = None
+        self.node_pids: dict[str, int] = {}
+        self.peer: Peer | None = None
+
+    def start(self) -> None:
+        """Until the loop ticks; the nodes' endpoints and pids; the peer connected to them."""
         nodes = self.expect("nodes: ")
         self.endpoints = dict(part.split() for part in nodes.split("nodes: ", 1)[1].split(", "))
+        self.node_pids = {name: self.pid(name) for name in self.endpoints}
         self.peer = Peer(free_port(), connect=tuple(self.endpoints.values()))
         self.expect(" ticks, late ")  # the plant's first diagnostics: the loop ticks
 
@@ -101,11 +107,11 @@ class Session:
                 return int(pid)
         raise AssertionError(f"no node {name} under the launcher")
 
-    def inject(self, name: str, sig, pid: int | None = None) -> float:
+    def inject(self, name: str, sig) -> float:
         """Send `sig` to node `name`; the monotonic time just before."""
         self.peer.drain()
         injected = time.monotonic()
-        os.kill(pid or self.node_pids[name], sig)
+        os.kill(self.node_pids[name], sig)
         return injected
 
     def restart(self, name: str) -> None:
@@ -143,29 +149,38 @@ class Session:
         return heard
 
     def close(self) -> None:
-        for process in [self.process, *self.restarted]:
-            if process.poll() is None:
-                os.kill(process.pid, signal.SIGCONT)
+        """Whatever the tests left: frozen nodes resumed, the launcher asked to stop (it stops its
+        nodes), then killed with its nodes if it did not; the nodes started by hand stopped."""
+        pids = list(self.node_pids.values())
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
         if self.process.poll() is None:
-            self.process.kill()
-            self.process.communicate()
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                for pid in [self.process.pid, *pids]:
+                    try:
+                        os.kill(pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+                self.process.wait()
         for process in self.restarted:
             stop_node(process, timeout=10.0)
-        self.peer.close()
+        if self.peer is not None:
+            self.peer.close()
 
 
 @pytest.fixture(scope="module")
 def session(tmp_path_factory):
     running = Session(write_config(tmp_path_factory.mktemp("faults"), "faults", **SESSION))
     try:
-        running.node_pids = {name: running.pid(name) for name in running.endpoints}
+        running.start()
         yield running
     finally:
-        for pid in running.node_pids.values():  # a frozen node must not outlive the test
-            try:
-                os.kill(pid, signal.SIGCONT)
-            except ProcessLookupError:
-                pass
         running.close()
 
 
