@@ -75,9 +75,9 @@ class Session:
         """Until the loop ticks; the nodes' endpoints and pids; the peer connected to them."""
         nodes = self.expect("nodes: ")
         self.endpoints = dict(part.split() for part in nodes.split("nodes: ", 1)[1].split(", "))
-        self.node_pids = {name: self.pid(name) for name in self.endpoints}
         self.peer = Peer(free_port(), connect=tuple(self.endpoints.values()))
         self.expect(" ticks, late ")  # the plant's first diagnostics: the loop ticks
+        self.node_pids = {name: self.pid(name) for name in self.endpoints}  # by now each runs its own program
 
     def _read(self):
         for line in self.process.stdout:
@@ -207,16 +207,17 @@ def test_controller_frozen_zero_within_the_watchdog_and_then_no_stale_state_answ
     injected = session.inject("controller", signal.SIGSTOP)
     heard = session.record(SHORT_FREEZE_S)
     assert_zero_within(heard, injected, WATCHDOG_S + TICK_S + DELIVERY_S)
-    assert any("watchdog" in s.faults for s, _ in heard["stimulator/status"])
+    assert any("watchdog" in s.faults for s, _ in heard.get("stimulator/status", [])), "the watchdog did not trip"
     # resumed, it finds a backlog of joint states up to SHORT_FREEZE_S old: none is answered
     os.kill(session.node_pids["controller"], signal.SIGCONT)
     heard = session.record(2.0, until=lambda d: d.node == "controller" and d.counters["stale"] > 0)
     stamps = {s.tick: s.stamp_ns for s, _ in heard["joint_state"]}
     answers = [a for a, _ in heard.get("activation", []) if "state_timeout" not in a.internals]
-    assert answers, "the resumed controller never answered a fresh joint state"
-    for activation in answers:
+    assert answers, f"the resumed controller never answered a fresh joint state: {counters_of(heard, 'controller')}"
+    for activation in answers:  # its age when taken is at most T; publishing it may take a little more
         if activation.tick in stamps:
-            assert activation.stamp_ns - stamps[activation.tick] <= STATE_TIMEOUT_S * 1e9, activation.tick
+            age_s = (activation.stamp_ns - stamps[activation.tick]) / 1e9
+            assert age_s <= STATE_TIMEOUT_S + DELIVERY_S, (activation.tick, age_s)
     assert max(c["stale"] for c in counters_of(heard, "controller")) > 0  # the backlog was seen, and dropped
 
 
