@@ -310,3 +310,36 @@ def test_the_launcher_names_the_lost_plant_ends_the_session_and_exits_1(session)
     assert session.process.returncode == 1, err
     assert "fesloop run: node plant lost (killed by SIGKILL)" in err
     assert zero(session.last_stim)  # the last stimulation any stimulator published
+
+
+@pytest.mark.slow  # a session of its own: about 9 s
+def test_lockstep_plant_frozen_only_the_controller_stops_the_stimulation_and_the_launcher_ends_in_order(tmp_path):
+    """Lockstep: the stimulator's watchdog counts session time, which stops with a frozen plant,
+    so the controller's zero (after stim_timeout_ms + state_timeout_ms, as long as a lockstep
+    plant may take between states) is the only thing that stops the stimulation. The launcher
+    names the plant, kills it, stops the controller, then the stimulator (its zero is the last
+    thing said), and exits 1."""
+    stim_timeout_s = 0.100
+    config = write_config(tmp_path, "lockstep-frozen", mode="lockstep", duration_s=600.0, recorder=False,
+                          plant=f"stim_timeout_ms = {stim_timeout_s * 1e3:g}\n"
+                                f"state_timeout_ms = {STATE_TIMEOUT_S * 1e3:g}")
+    session = Session(config)
+    try:
+        session.start()
+        session.stimulating()
+        injected = session.inject("plant", signal.SIGSTOP)
+        heard = session.record(stim_timeout_s + STATE_TIMEOUT_S + 0.2)
+        assert_zero_within(heard, injected, stim_timeout_s + STATE_TIMEOUT_S + TICK_S + DELIVERY_S)
+        internals = [a.internals for a, _ in heard["activation"]]  # those in flight at the freeze, then the zero
+        assert internals[-1] == {"state_timeout": 1.0} and internals.count(internals[-1]) == 1
+        assert not any("watchdog" in s.faults for s, _ in heard.get("stimulator/status", []))
+        session.expect("node plant lost: it is stopped")
+        _, err = session.process.communicate(timeout=60)  # what the nodes say meanwhile waits in the peer's inbox
+        heard = session.record(0.5)
+    finally:
+        session.close()
+    assert session.process.returncode == 1, err
+    assert "fesloop run: node plant lost (it is stopped" in err
+    last = {node: max(when for d, when in heard["diagnostics"] if d.node == node) for node in ("controller", "stimulator")}
+    assert last["controller"] < last["stimulator"]  # the controller stopped first
+    assert zero(heard["stim"][-1][0]) and heard["stim"][-1][1] >= last["controller"]  # then the stimulator's zero
