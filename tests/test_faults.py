@@ -15,6 +15,9 @@ the fault was injected:
 - plant lost: the controller host's explicit zero (``[plant] state_timeout_ms``), well before
   the stimulator's watchdog (here 300 ms) could have given it; the launcher names the plant,
   ends the session with stimulation to zero first, and `fesloop run` exits 1.
+
+A last test runs a lockstep session of its own, where only the controller's zero can stop the
+stimulation of a frozen plant, and checks the launcher's stop order (controller, then stimulator).
 """
 
 from __future__ import annotations
