@@ -4,7 +4,8 @@ Starts the nodes as processes on loopback Zenoh (see `fesloop.nodes.launcher`), 
 session to MCAP, and prints ticks, tracking RMS per joint, late/missed counts, latency p50/p99
 and the recording's path. With ``--live`` a viewer node serves the session to the Foxglove app
 while it runs (`fesloop.nodes.viewer`). SIGINT/SIGTERM end the session early; the recording is still
-finished and the summary still printed.
+finished and the summary still printed. A node lost during the session (killed, crashed,
+frozen; see `fesloop.nodes.launcher`) ends it early, and the exit status is 1.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     summary = run_session(args.config, json_path=args.json, live=args.live)
+    if summary.get("lost_nodes"):
+        return 1
     return 0 if summary.get("complete") or summary.get("interrupted") else 1
 
 
@@ -61,9 +64,14 @@ def run_session(config_path, *, json_path=None, progress=None, live=False) -> di
     if result.ended_by_recorder_loss:
         summary["complete"] = False  # ended for the recorder: `fesloop run` and `fesloop demo` exit 1
     summary["recorder_required"] = config.recorder.required
+    summary["lost_nodes"] = result.lost
+    summary["rejoined_nodes"] = result.rejoined
     progress(format_summary(summary))
     if result.interrupted:
         progress("  (interrupted: the session ended early)")
+    for name, why in result.lost.items():
+        print(f"fesloop run: node {name} lost ({why}); the session was ended early, stimulation to zero first",
+              file=sys.stderr)
     if failed:
         print(f"fesloop run: nodes exited with errors: {failed}", file=sys.stderr)
     if result.ended_by_recorder_loss:
