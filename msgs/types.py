@@ -31,7 +31,7 @@ from msgspec import Meta, Struct, field
 
 __all__ = [
     "INT_MAX", "Message", "Joint", "JointState", "JointReference", "Reference", "Activation", "Channel",
-    "Stimulation", "StimulatorState", "STIMULATOR_STATES", "StimulatorStatus", "EStop", "PeriodStats",
+    "Stimulation", "StimulationCause", "STIMULATION_CAUSES", "StimulatorState", "STIMULATOR_STATES", "StimulatorStatus", "EStop", "PeriodStats",
     "Diagnostics", "ControllerSwap", "MESSAGE_TYPES",
 ]
 
@@ -126,6 +126,10 @@ class Channel(_Record, kw_only=True):
     frequency_hz: Annotated[NonNegative, doc("pulse frequency [Hz]")]
 
 
+StimulationCause = Literal["", "activation", "malformed", "watchdog", "estop", "reset", "stop", "device"]
+STIMULATION_CAUSES: tuple[str, ...] = get_args(StimulationCause)
+
+
 class Stimulation(Message, kw_only=True):
     """The stimulation delivered per muscle channel, after the safety limits."""
 
@@ -135,6 +139,16 @@ class Stimulation(Message, kw_only=True):
     knee_flexor: Annotated[Channel, doc("knee flexor channel")]
     knee_extensor: Annotated[Channel, doc("knee extensor channel")]
     limited: Annotated[bool, doc("true if a safety limit or the e-stop latch changed the commanded output")]
+    # which command this output answers, so that a recording explains what it shows (defaults:
+    # recordings made before these fields decode, with "" for "not recorded")
+    command_seq: Annotated[Count, doc("seq of the activation this output answers: the newest the stimulator acted "
+                                      "on (0 before any)")] = 0
+    command_source: Annotated[str, doc("who sent that activation: the controller's name, and after @ its Zenoh "
+                                       "source (session id:entity id) when the sample carried one")] = ""
+    cause: Annotated[StimulationCause, doc("why this output: activation (it answers command_seq), malformed (a "
+                                           "command that failed to decode: zero), watchdog, estop, reset, stop (the "
+                                           "node stopping), device (the stimulator device failed); empty in "
+                                           "recordings made before")] = ""
 
 
 # --- leg/stimulator/status ------------------------------------------------------------------

@@ -49,6 +49,7 @@ import zenoh
 
 from fesloop.errors import UserError
 from fesloop.nodes.inbox import Inbox
+from fesloop.nodes.provenance import source_name, tag
 from fesloop.nodes.waker import Waker
 
 __all__ = ["ZenohSettings", "zenoh_config", "NodeBus", "Inbound", "NodesUnreachable", "LIVELINESS_PREFIX",
@@ -183,6 +184,8 @@ class Inbound:
     receive_ns: int
     receive_monotonic_ns: int
     query: object = None  # a zenoh.Query for a queryable's request: answer it with NodeBus.reply
+    attachment: bytes | None = None  # `provenance`: the sample's Zenoh attachment (a signature)
+    source: str = ""  # `provenance`: its Zenoh source, "zid:eid" ("" when it carries none)
 
 @dataclass
 class NodeBus:
@@ -203,6 +206,12 @@ class NodeBus:
     consults: tuple[str, ...] = ()  # read with `latest`
     waits_on: str | None = None  # read with `receive`, straight from Zenoh (see the module docstring)
     wake_period_s: float = 0.1  # waits_on: the longest a wait goes without looking at the clock
+    # who sent a command (fesloop.nodes.provenance): `signs` topics are put with an attachment
+    # signing the payload under `key` and with Zenoh source info; with `provenance`, a waits_on
+    # sample's Inbound carries its attachment and source
+    signs: tuple[str, ...] = ()
+    key: bytes | None = None
+    provenance: bool = False
     control_topics: tuple[str, ...] = ("joint_state", "activation", "stim", "estop", "reference")
     wait_for: tuple[str, ...] = ()
     wait_timeout_s: float = 60.0
@@ -241,6 +250,7 @@ class NodeBus:
 
         for topic in self.publishes:
             self._publishers[topic] = self._declare_publisher(topic)
+        self._signed = {topic: (self._publishers[topic], 0) for topic in self.signs}
         def hand_over_query(query, _put=put, _cut=prefix_length):
             payload = query.payload.to_bytes() if query.payload is not None else b""
             _put(Inbound(str(query.key_expr)[_cut:], payload, time.time_ns(), time.monotonic_ns(), query))
@@ -308,7 +318,14 @@ class NodeBus:
         return f"{self.namespace}/{LIVELINESS_PREFIX}/{node}"
 
     def put(self, topic: str, payload: bytes) -> None:
-        self._publishers[topic].put(payload)
+        signed = self._signed.get(topic)
+        if signed is None:
+            self._publishers[topic].put(payload)
+            return
+        publisher, sn = signed
+        self._signed[topic] = (publisher, sn + 1)
+        publisher.put(payload, attachment=tag(self.key, payload) if self.key else None,
+                      source_info=zenoh.SourceInfo(publisher.id, sn))
 
     def reply(self, inbound: Inbound, payload: bytes) -> None:
         """Answer a request that arrived from one of our queryables (outside the callback)."""
@@ -336,6 +353,11 @@ class NodeBus:
                 if sample is None:
                     return None
                 if sample.kind != _DELETE:  # a DELETE is the waker's (see fesloop.nodes.waker)
+                    if self.provenance:
+                        attachment = sample.attachment
+                        return Inbound(self.waits_on, sample.payload.to_bytes(), time.time_ns(), time.monotonic_ns(),
+                                       attachment=None if attachment is None else attachment.to_bytes(),
+                                       source=source_name(sample))
                     return Inbound(self.waits_on, sample.payload.to_bytes(), time.time_ns(), time.monotonic_ns())
                 if no_wait or (deadline is not None and time.monotonic() >= deadline):
                     return None

@@ -30,6 +30,7 @@ __all__ = ["run_controller", "ControllerNode"]
 class ControllerNode(LoopNode):
     name = "controller"
     answers = "joint_state"
+    signs = ("activation",)  # with the session key the launcher gives (fesloop.nodes.provenance)
     serves = ("controller/swap",)
 
     def __init__(self, config: SessionConfig, stop, realtime_priority: int = 0):

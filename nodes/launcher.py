@@ -30,7 +30,9 @@ from fesloop.nodes.bus import NodeBus, ZenohSettings, free_ports
 from fesloop.nodes.config import SessionConfig, load_session
 from fesloop.nodes.endpoints import endpoint_arguments
 from fesloop.nodes.node import START_ORDER
+from fesloop.nodes.provenance import KEY_ENV, new_session_key
 from fesloop.nodes.scheduling import realtime_permitted
+from fesloop.nodes.stimulation import channel_maxima
 
 __all__ = ["Launch", "launch", "say"]
 
@@ -86,14 +88,17 @@ def launch(config_path: str | Path, *, progress=say) -> Launch:
     try:
         with NodeBus("launcher", ZenohSettings(listen=(hub,), connect=(), gossip=False), namespace=config.namespace,
                      subscribes=("diagnostics",)) as bus:
+            key_env = {**os.environ, KEY_ENV: new_session_key()}  # the controller signs, the stimulator checks
             for index, name in enumerate(names):
                 connect = [hub] + [endpoints[earlier] for earlier in names[:index]]
                 processes[name] = subprocess.Popen(
                     _node_command(name, config, endpoints[name], connect), stdout=subprocess.PIPE, stderr=None,
-                    text=True, start_new_session=True)  # Ctrl-C reaches the launcher only; it stops them in order
+                    text=True, start_new_session=True,  # Ctrl-C reaches the launcher only; it stops them in order
+                    env=key_env if name in ("controller", "stimulator") else None)
                 readers[name] = _collect_output(processes[name], result.stdout, name)
             progress(f"session {config.name}: {config.mode} at {config.rate_hz:g} Hz for {config.duration_s:g} s")
             progress("  nodes: " + ", ".join(f"{name} {endpoints[name]}" for name in names))
+            progress("  stimulation at most: " + "; ".join(m.line() for m in channel_maxima(config.stimulator_config)))
             plant = processes["plant"]
             next_progress_s = 0.0
             while plant.poll() is None:

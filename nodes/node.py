@@ -32,6 +32,7 @@ from fesloop.msgs.types import (MESSAGE_TYPES, Activation, ControllerSwap, Diagn
 from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import SessionConfig
 from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
+from fesloop.nodes.provenance import session_key
 from fesloop.nodes.scheduling import schedule_loop
 
 __all__ = ["Ports", "PORTS", "START_ORDER", "peers_of", "Outlet", "stamped", "LoopNode", "run_node"]
@@ -109,6 +110,8 @@ class LoopNode:
     answers: str | None = None
     on_demand: tuple[str, ...] = ()
     serves: tuple[str, ...] = ()
+    signs: tuple[str, ...] = ()  # outputs put signed with the session key (fesloop.nodes.provenance)
+    provenance = False  # `answers` samples carry their signature and Zenoh source
     wake_period_s = 0.1  # `answers`: the longest a wait goes without looking at the clock and the inbox
 
     def __init__(self, config: SessionConfig, stop, realtime_priority: int = 0):
@@ -128,7 +131,8 @@ class LoopNode:
                        subscribes=tuple(t for t in inputs if t != self.answers and t not in self.on_demand),
                        waits_on=self.answers, wake_period_s=self.wake_period_s, serves=self.serves,
                        wait_for=peers_of(self.name, config.recorder.enabled),
-                       wait_timeout_s=config.plant.start_timeout_s, alive_on_enter=False)
+                       wait_timeout_s=config.plant.start_timeout_s, alive_on_enter=False,
+                       signs=self.signs, key=session_key(), provenance=self.provenance)
 
     def activate(self, bus: NodeBus) -> None:
         """The session is open and the peers reached: the loop starts next."""

@@ -165,9 +165,12 @@ class Rehastim2Backend:
             asked = getattr(stimulation, muscle)
             calibration = self.config.channels[index]
             width = int(round(asked.pulse_width_us)) if asked.level > 0 else 0
-            current = int(round(asked.current_ma)) if width else 0
-            if width:
-                width = min(max(width, sm2.MIN_PULSE_WIDTH_US), sm2.MAX_PULSE_WIDTH_US)
+            current = min(int(round(asked.current_ma)), math.floor(calibration.max_current_ma)) if width else 0
+            if width and current > 0:
+                # whole us and mA, rounded, never above a limit: the charge limit at the current sent
+                longest = min(math.floor(calibration.max_pulse_width_us),
+                              math.floor(calibration.max_charge_uc * 1e3 / current + 1e-9))
+                width = min(max(width, sm2.MIN_PULSE_WIDTH_US), sm2.MAX_PULSE_WIDTH_US, longest)
                 frequency = 1000.0 / self.interval_ms / (self.factor + 1 if self.channels[index] in self.low else 1)
                 told[muscle] = replace(asked, level=float(calibration.recruited_level(width)),
                                        pulse_width_us=float(width), current_ma=float(current), frequency_hz=frequency)

@@ -16,6 +16,7 @@ The plant holds stimulation k over [t_k, t_k+1) (zero-order hold) and then measu
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 
@@ -25,13 +26,12 @@ from fesloop.errors import UserError
 from fesloop.leg.layout import MUSCLES
 from fesloop.msgs.types import (Activation, Channel, ControllerSwap, EStop, Joint, JointReference, JointState,
                                 Reference, Stimulation, StimulatorStatus)
+from fesloop.nodes.command_gate import MALFORMED, CommandGate
 from fesloop.nodes.config import SessionConfig, build_controller, build_stimulator
 from fesloop.nodes.plant_model import Plant
 
 __all__ = ["PlantStep", "ControllerStep", "StimulatorStep", "MALFORMED"]
 
-MALFORMED = object()
-"""What the stimulator is handed for a command that failed to decode: it answers with zero."""
 
 
 class PlantStep:
@@ -156,17 +156,25 @@ class StimulatorStep:
     """The stimulator's safety core (`StimulatorCore`) as messages: a command in, what the
     channels deliver and the status out.
 
-    `update(command, now_s)` takes an `Activation`, an `EStop`, `MALFORMED` (a command that
-    failed to decode: zero on every channel) or None (no command: the watchdog looks at the
+    `update(command, now_s, source)` takes an `Activation`, an `EStop`, `MALFORMED` (a command
+    that failed to decode: zero on every channel) or None (no command: the watchdog looks at the
     clock), at time `now_s` (s, the watchdog's clock), and returns the stimulation to deliver
     (None when nothing changed) and the status (None unless it changed, or an e-stop or a
     watchdog trip must be told). ``estop`` with reset = true clears the latch and re-arms (the
-    operator who resets means to go on).
+    operator who resets means to go on). Every stimulation says which activation it answers
+    (command_seq, command_source: the controller's name and `source`, its Zenoh source) and
+    why it is what it is (cause). `gate` decides which received bytes become commands (the node
+    asks it; `fesloop.nodes.command_gate`); its counters are in the status.
     """
 
-    def __init__(self, config: SessionConfig):
+    def __init__(self, config: SessionConfig, key: bytes | None = None):
         self.core = build_stimulator(config)
+        # the longest a controller's ticks may jump: a larger gap would have tripped the watchdog
+        watchdog_ticks = math.ceil(config.stimulator_config.watchdog_ms * 1e-3 / config.period_s)
+        self.gate = CommandGate(key, max_tick_jump=watchdog_ticks + 1)
         self.last_tick = 0  # the tick of the newest valid activation, which the stimulation carries
+        self.last_seq = 0
+        self.last_source = ""
         self._last_status = None
 
     def activate(self) -> None:
@@ -174,15 +182,15 @@ class StimulatorStep:
 
     def deactivate(self) -> Stimulation:
         """Disarm: zero on every channel."""
-        return self.as_message(self.core.disarm())
+        return self.as_message(self.core.disarm(), "stop")
 
-    def update(self, command, now_s: float) -> tuple[Stimulation | None, StimulatorStatus | None]:
+    def update(self, command, now_s: float, source: str = "") -> tuple[Stimulation | None, StimulatorStatus | None]:
         core = self.core
         if command is None:
             trips = core.counters["watchdog_trips"]
             delivered = core.tick(now_s)
             if core.counters["watchdog_trips"] != trips:  # it tripped: the output just went to zero
-                return self.as_message(delivered), self.status(force=True)
+                return self.as_message(delivered, "watchdog"), self.status(force=True)
             return None, self.status()
         if type(command) is EStop:
             if command.reset:
@@ -190,13 +198,14 @@ class StimulatorStep:
                 core.arm()
             else:
                 core.estop(f"{command.source}: {command.reason}")
-            return self.as_message(core.output), self.status(force=True)
+            return self.as_message(core.output, "reset" if command.reset else "estop"), self.status(force=True)
         if command is MALFORMED:
             delivered = core.apply(None, now_s)
-        else:
-            self.last_tick = command.tick
-            delivered = core.apply([command.hip_flexor, command.hip_extensor, command.knee_flexor,
-                                    command.knee_extensor], now_s)
+            return self.as_message(delivered, "malformed"), self.status()
+        self.last_tick, self.last_seq = command.tick, command.seq
+        self.last_source = f"{command.controller}@{source}" if source else command.controller
+        delivered = core.apply([command.hip_flexor, command.hip_extensor, command.knee_flexor,
+                                command.knee_extensor], now_s)
         return self.as_message(delivered), self.status()
 
     def status(self, force: bool = False) -> StimulatorStatus | None:
@@ -207,13 +216,18 @@ class StimulatorStep:
         self._last_status = snapshot
         status = self.core.status()
         return StimulatorStatus(seq=0, stamp_ns=0, state=status.state, faults=tuple(status.faults),
-                                counters=dict(status.counters))
+                                counters=self.counters())
 
-    def as_message(self, delivered) -> Stimulation:
+    def counters(self) -> dict[str, int]:
+        """The core's counters and the gate's (received, rejected_<reason>)."""
+        return {**self.core.counters, **self.gate.counters}
+
+    def as_message(self, delivered, cause: str = "activation") -> Stimulation:
         """The core's output `delivered` as the leg/stim message of the newest valid tick."""
         hip_flexor, hip_extensor, knee_flexor, knee_extensor = (  # MUSCLES order
             Channel(level=float(c.level), pulse_width_us=float(c.pulse_width_us), current_ma=float(c.current_ma),
                     frequency_hz=float(c.frequency_hz)) for c in delivered.channels)
         return Stimulation(seq=0, stamp_ns=0, tick=self.last_tick, limited=bool(delivered.limited),
                            hip_flexor=hip_flexor, hip_extensor=hip_extensor, knee_flexor=knee_flexor,
-                           knee_extensor=knee_extensor)
+                           knee_extensor=knee_extensor, command_seq=self.last_seq, command_source=self.last_source,
+                           cause=cause)

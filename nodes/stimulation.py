@@ -16,7 +16,9 @@ Lifecycle (ros2_control style)::
 
 Guarantees, whatever arrives: every delivered level is in [0, max_level] and rises by at most
 max_rise_per_tick from the previous delivered output (falls are never limited: stopping is
-always allowed); pulse width <= max_pulse_width_us and current <= max_current_ma; level 0 means
+always allowed); pulse width <= max_pulse_width_us, current <= max_current_ma and the charge
+of a pulse, current x pulse width, <= max_charge_uc (a pulse the charge limit shortens is
+reported with the level its width recruits); level 0 means
 no pulses (pulse width 0, current 0, frequency 0). A malformed activation (wrong length, NaN,
 inf, non-number, outside [0, 1]) is counted as rejected and that call delivers ZERO on every
 channel (fail safe, never "hold last"). Outside "armed"/"stimulating" the output is zero
@@ -39,6 +41,7 @@ Config ([stimulator]; every key optional; declared once by `StimulatorConfig`, `
     sigmoid_slope = 8
     max_pulse_width_us = 500
     max_current_ma = 100
+    max_charge_uc = 40                   # charge per pulse, current x pulse width (mA x us / 1000)
     max_level = 1.0
     max_rise_per_tick = 0.1              # level units per delivered output
     device_channel = 1                   # rehastim2: its output 1..8 (default: hip_flexor 1 ... knee_extensor 4)
@@ -58,6 +61,18 @@ deliver pulse widths up to about 500 us and currents up to 100-130 mA; quadricep
 are stimulated at 20-40 Hz (a fused contraction from about 20 Hz, faster fatigue at higher
 rates), with pulse widths of a few hundred us (reviews: Peckham & Knutson, Annu Rev Biomed Eng
 7:327-360, 2005; Doucet, Lam & Griffin, Yale J Biol Med 85:201-215, 2012).
+
+The charge per pulse (uC = mA x us / 1000) is what heats the tissue under an electrode and what
+a stimulator's instructions for use state beside current, pulse width and frequency (IEC
+60601-2-10 asks for the maximum output values in them). Its default, 40 uC, is a judgement, not
+a standard's number: the default calibration recruits fully at 60 mA x 400 us = 24 uC, 40 uC
+leaves room for a stronger person's calibration (100 mA x 400 us) and is below the 50 uC that
+the default current and pulse-width maxima would allow together, so it is the limit that binds
+first; the RehaStim 2 itself can give 130 mA x 500 us = 65 uC. Raise it only for a measured
+calibration that needs more. A config whose full-recruitment pulse (current_ma x
+saturation_pulse_width_us) exceeds it is refused when it is read, as one whose saturation
+exceeds max_pulse_width_us is; the core clips to it anyway (defence in depth).
+`channel_maxima` gives each channel's effective maximum output, which `fesloop run` prints.
 """
 
 from __future__ import annotations
@@ -73,12 +88,18 @@ from fesloop.leg.layout import MUSCLES
 from fesloop.schema import Table, integer, invalid, number, parse
 
 __all__ = ["CHANNELS", "STATES", "RECRUITMENTS", "ZERO", "BLOCKED", "ChannelConfig", "StimulatorConfig",
-           "ChannelStimulation", "CoreOutput", "CoreStatus", "StimulatorCore", "parse_stimulator_config"]
+           "ChannelStimulation", "CoreOutput", "CoreStatus", "StimulatorCore", "parse_stimulator_config",
+           "ChannelMaximum", "channel_maxima", "charge_uc"]
 
 CHANNELS = MUSCLES
 STATES = ("idle", "armed", "stimulating", "stopped", "fault")
 RECRUITMENTS = ("linear", "sigmoid")
 _LIMIT_TOLERANCE = 1e-12
+
+
+def charge_uc(current_ma: float, pulse_width_us: float) -> float:
+    """The charge of one pulse, uC: mA x us = nC."""
+    return current_ma * pulse_width_us * 1e-3
 
 
 class ChannelConfig(Table, frozen=True):
@@ -96,6 +117,8 @@ class ChannelConfig(Table, frozen=True):
     sigmoid_slope: number(gt=0, le=40, doc="s of the sigmoid recruitment (dimensionless)") = 8.0
     max_pulse_width_us: number(gt=0, le=1000, unit="us") = 500.0
     max_current_ma: number(gt=0, le=150, unit="mA") = 100.0
+    max_charge_uc: number(gt=0, le=150, unit="uC", doc="charge per pulse, current x pulse width; at least "
+                          "current_ma x saturation_pulse_width_us") = 40.0
     max_level: number(gt=0, le=1) = 1.0
     max_rise_per_tick: number(gt=0, le=1, unit="level per tick") = 0.1
     device_channel: integer(ge=1, le=8, doc="the stimulator's output (rehastim2; default: the muscle's "
@@ -113,6 +136,17 @@ class ChannelConfig(Table, frozen=True):
         if self.current_ma > self.max_current_ma:
             raise invalid("current_ma", f"a number in (0, {self.max_current_ma:g}] (mA, at most max_current_ma)",
                           self.current_ma)
+        full = charge_uc(self.current_ma, self.saturation_pulse_width_us)
+        if full > self.max_charge_uc * (1 + _LIMIT_TOLERANCE):
+            raise invalid("max_charge_uc", f"a number in [{full:g}, 150] (uC: the full-recruitment pulse, "
+                          f"current_ma {self.current_ma:g} mA x saturation_pulse_width_us "
+                          f"{self.saturation_pulse_width_us:g} us, carries {full:g} uC; or lower those)",
+                          self.max_charge_uc)
+
+    @property
+    def max_charge_width_us(self) -> float:
+        """The longest pulse (us) the charge limit allows at this channel's current."""
+        return self.max_charge_uc * 1e3 / min(self.current_ma, self.max_current_ma)
 
     def pulse_width_us(self, level: float) -> float:
         """Pulse width (us) that recruits `level` in (0, 1]; 0 for level <= 0 (no pulses)."""
@@ -230,7 +264,8 @@ class StimulatorCore:
         self.config = StimulatorConfig()
         self._state = "idle"
         self._faults: list[str] = []
-        self.counters = {"accepted": 0, "rejected": 0, "limited": 0, "watchdog_trips": 0, "estops": 0}
+        # accepted: acted on; blocked: valid but the state (idle, stopped, fault) let nothing out
+        self.counters = {"accepted": 0, "rejected": 0, "blocked": 0, "limited": 0, "watchdog_trips": 0, "estops": 0}
         self._output = ZERO
         self._last_valid_s: float | None = None
         self.configure(config)
@@ -317,6 +352,7 @@ class StimulatorCore:
             if self._state not in ("armed", "stimulating"):   # idle, stopped, fault: nothing leaves
                 self._output = BLOCKED if any(level > 0.0 for level in levels) else ZERO
                 self.counters["limited"] += self._output.limited
+                self.counters["blocked"] += 1
                 return self._output
             self.counters["accepted"] += 1
             self._clear_fault("rejected_input")
@@ -357,10 +393,14 @@ class StimulatorCore:
                 out.append(_OFF)
                 continue
             width = channel.pulse_width_us(level)
-            limited |= width > channel.max_pulse_width_us + _LIMIT_TOLERANCE
+            current = min(channel.current_ma, channel.max_current_ma)
+            longest = min(channel.max_pulse_width_us, channel.max_charge_width_us)
             limited |= channel.current_ma > channel.max_current_ma + _LIMIT_TOLERANCE
-            out.append(ChannelStimulation(level, min(width, channel.max_pulse_width_us),
-                                          min(channel.current_ma, channel.max_current_ma), channel.frequency_hz))
+            if width > longest:   # a parsed config never gets here: its full-recruitment pulse is within both
+                limited = True
+                width = longest
+                level = min(level, channel.recruited_level(width))
+            out.append(ChannelStimulation(level, width, current, channel.frequency_hz))
         return CoreOutput(tuple(out), limited)
 
     def _fail(self, error: Exception) -> CoreOutput:
@@ -376,6 +416,35 @@ class StimulatorCore:
     def _clear_fault(self, text: str) -> None:
         if text in self._faults:
             self._faults.remove(text)
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelMaximum:
+    """The most a channel can deliver: current (mA), pulse width (us), charge per pulse (uC),
+    frequency (Hz), level; what a stimulator's instructions for use state."""
+
+    muscle: str
+    current_ma: float
+    pulse_width_us: float
+    charge_uc: float
+    frequency_hz: float
+    level: float
+
+    def line(self) -> str:
+        return (f"{self.muscle} {self.current_ma:g} mA, {self.pulse_width_us:g} us, {self.charge_uc:g} uC, "
+                f"{self.frequency_hz:g} Hz")
+
+
+def channel_maxima(config: StimulatorConfig) -> tuple[ChannelMaximum, ...]:
+    """Each channel's effective maximum output under `config`, MUSCLES order: the pulse at
+    max_level, within every limit (what `StimulatorCore` can deliver at most)."""
+    out = []
+    for muscle, channel in zip(CHANNELS, config.channels):
+        current = min(channel.current_ma, channel.max_current_ma)
+        width = min(channel.pulse_width_us(channel.max_level), channel.max_pulse_width_us, channel.max_charge_width_us)
+        out.append(ChannelMaximum(muscle, current, width, charge_uc(current, width), channel.frequency_hz,
+                                  min(channel.max_level, channel.recruited_level(width))))
+    return tuple(out)
 
 
 def _finite_number(value) -> bool:

@@ -4,8 +4,12 @@ Hosts a `StimulatorStep` (`fesloop.nodes.steps`). Reads ``activation`` and ``est
 ``stim`` (what it delivered, per channel), ``stimulator/status`` (on every change and at 1 Hz)
 and ``diagnostics``. All safety logic is in `fesloop.nodes.stimulation.StimulatorCore`
 (calibration, limits, watchdog, e-stop latch); this node only moves messages and keeps the
-watchdog's clock. A message that fails to decode is handed to the core as a malformed command,
-which answers with zero output on every channel. The node arms the core when it starts;
+watchdog's clock. Each activation passes the gate first (`fesloop.nodes.command_gate`): with
+the session key the launcher hands it (`fesloop.nodes.provenance`) only the controller's signed
+activations count, and only from the one Zenoh source it follows, once each and in order; the
+rest is counted by reason (``rejected_*`` in the status and the diagnostics) and dropped. A
+message from the followed controller that fails to decode is handed to the core as a malformed
+command, which answers with zero output on every channel. The node arms the core when it starts;
 ``estop`` with reset = true clears the latch and re-arms (the operator who resets means to go
 on). On the way out (SIGTERM, SIGINT, or any error) it publishes zero.
 
@@ -45,6 +49,7 @@ from fesloop.msgs.codec import DecodeError, decode
 from fesloop.msgs.types import Activation, Diagnostics, EStop, JointState
 from fesloop.nodes.config import SessionConfig
 from fesloop.nodes.node import LoopNode, run_node
+from fesloop.nodes.provenance import session_key
 from fesloop.nodes.recording import recording_path
 from fesloop.nodes.rehastim2_backend import DeviceError, make_backend
 from fesloop.nodes.stats import period_stats
@@ -61,6 +66,7 @@ class StimulatorNode(LoopNode):
     name = "stimulator"
     answers = "activation"  # waited on straight from Zenoh: no callback thread between
     on_demand = ("joint_state",)  # lockstep: the clock, consulted while activations are overdue
+    provenance = True  # each activation's signature and Zenoh source, for the gate
 
     def __init__(self, config: SessionConfig, stop, realtime_priority: int = 0):
         super().__init__(config, stop, realtime_priority)
@@ -73,7 +79,8 @@ class StimulatorNode(LoopNode):
         self.overdue_s = config.plant.stim_timeout_ms / 2e3
         self.last_clock_wall_s = time.monotonic()
         self.clock_in_doubt = False
-        self.step = StimulatorStep(config)
+        self.key = session_key()
+        self.step = StimulatorStep(config, self.key)
         self.step.activate()
         self.backend = make_backend(config.stimulator_config, emulator_log=_emulator_log(config))
         self.rejected = 0
@@ -113,17 +120,19 @@ class StimulatorNode(LoopNode):
             self.clock_in_doubt = True
 
     # --- messages ---------------------------------------------------------------------------
-    def on_activation(self, payload: bytes, now_s: float) -> None:
-        try:
-            activation = decode(Activation, payload)
-        except DecodeError:
-            self.rejected += 1
-            activation = MALFORMED  # the core answers with zero output
-        else:
-            if self.session_clock:  # it answers the newest joint state: its tick is the session's
-                self._clock_from(activation)
-                now_s = self.now()
-        self.send(*self.step.update(activation, now_s))
+    def on_activation(self, payload: bytes, now_s: float, attachment: bytes | None = None, source: str = "") -> None:
+        """Bytes on ``activation``: the gate (`fesloop.nodes.command_gate`) decides whether they
+        are the followed controller's next command, malformed (zero) or dropped (counted)."""
+        step = self.step
+        activation = step.gate.admit(payload, attachment, source, step.core.state == "stimulating")
+        if activation is None:
+            return
+        if activation is MALFORMED:
+            self.rejected += 1  # the core answers with zero output
+        elif self.session_clock:  # it answers the newest joint state: its tick is the session's
+            self._clock_from(activation)
+            now_s = self.now()
+        self.send(*step.update(activation, now_s, source))
 
     def on_estop(self, payload: bytes, now_s: float) -> None:
         try:
@@ -165,7 +174,8 @@ class StimulatorNode(LoopNode):
                 self._device_failed(error)
         else:
             self._stop_device()
-        return self.step.as_message(core.output), self.step.status(force=True)
+        cause = "device" if core.state == "fault" else stimulation.cause
+        return self.step.as_message(core.output, cause), self.step.status(force=True)
 
     def _device_failed(self, error) -> None:
         self.step.core.fault(f"rehastim2: {error}")
@@ -199,7 +209,7 @@ class StimulatorNode(LoopNode):
                 bus.stop_consulting("joint_state")
         now_s = self.now()
         if inbound is not None and inbound.topic == "activation":
-            self.on_activation(inbound.payload, now_s)
+            self.on_activation(inbound.payload, now_s, inbound.attachment, inbound.source)
             if self._last_activation_ns is not None:
                 self.periods.append(inbound.receive_monotonic_ns - self._last_activation_ns)
             self._last_activation_ns = inbound.receive_monotonic_ns
@@ -211,7 +221,7 @@ class StimulatorNode(LoopNode):
                 sent = self.backend.keep_alive()
             except DeviceError as error:
                 self._device_failed(error)
-                self.send(self.step.as_message(self.step.core.output), self.step.status(force=True))
+                self.send(self.step.as_message(self.step.core.output, "device"), self.step.status(force=True))
             else:
                 if sent is not None:    # an update that waited for the device's answer went out
                     self.publish(sent)
@@ -233,7 +243,7 @@ class StimulatorNode(LoopNode):
 
     def diagnostics(self, final: bool = False) -> Diagnostics:
         periods, self.periods = self.periods, []
-        counters = {k: int(v) for k, v in self.step.core.status().counters.items()}
+        counters = {k: int(v) for k, v in self.step.counters().items()}
         counters["realtime_priority"] = self.realtime_priority
         counters.update(self.backend.health())
         return Diagnostics(seq=0, stamp_ns=0, node="stimulator", period=period_stats(periods), late=0, missed=0,

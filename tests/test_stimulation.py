@@ -64,12 +64,15 @@ def channel_tables(draw):
     max_pw = draw(st.floats(100.0, 1000.0))
     threshold = draw(st.floats(0.0, max_pw * 0.9))
     max_current = draw(st.floats(1.0, 150.0))
+    saturation = draw(st.floats(threshold + 1.0, max_pw))
+    current = draw(st.floats(0.1, max_current))
     return {
         "max_pulse_width_us": max_pw,
         "threshold_pulse_width_us": threshold,
-        "saturation_pulse_width_us": draw(st.floats(threshold + 1.0, max_pw)),
+        "saturation_pulse_width_us": saturation,
         "max_current_ma": max_current,
-        "current_ma": draw(st.floats(0.1, max_current)),
+        "current_ma": current,
+        "max_charge_uc": draw(st.floats(min(current * saturation * 1e-3, 150.0), 150.0)),
         "frequency_hz": draw(st.floats(1.0, 100.0)),
         "max_level": draw(st.floats(0.01, 1.0)),
         "max_rise_per_tick": draw(st.floats(0.001, 1.0)),
@@ -86,6 +89,7 @@ def check_within_limits(out: CoreOutput, before: CoreOutput, config: StimulatorC
         assert now.level <= channel.max_level
         assert now.pulse_width_us <= channel.max_pulse_width_us
         assert now.current_ma <= channel.max_current_ma
+        assert now.current_ma * now.pulse_width_us * 1e-3 <= channel.max_charge_uc * (1 + 1e-12)
         assert now.level - previous.level <= channel.max_rise_per_tick + 1e-12
         if now.level == 0.0:
             assert now.pulse_width_us == now.current_ma == now.frequency_hz == 0.0     # no pulses
@@ -128,7 +132,7 @@ def test_whatever_arrives_what_leaves_is_within_limits(channels, watchdog_ms, op
         previous = out
     status = core.status()
     assert status.state in ("idle", "armed", "stimulating", "stopped", "fault")
-    assert set(status.counters) == {"accepted", "rejected", "limited", "watchdog_trips", "estops"}
+    assert set(status.counters) == {"accepted", "rejected", "blocked", "limited", "watchdog_trips", "estops"}
 
 
 # --- malformed input --------------------------------------------------------------------------
@@ -266,7 +270,7 @@ def test_disarm_and_status_dict():
     assert core.disarm() == CoreOutput() and core.state == "idle"
     assert core.apply(VALID, 1.0) == CoreOutput(limited=True)
     assert core.status().as_dict() == {"state": "idle", "faults": [],
-                                       "counters": {"accepted": 30, "rejected": 0, "limited": 10,
+                                       "counters": {"accepted": 30, "rejected": 0, "blocked": 1, "limited": 10,
                                                     "watchdog_trips": 0, "estops": 0}}
 
 

@@ -1,0 +1,77 @@
+"""Which received activations the stimulator acts on: the one controller it follows, once each,
+in order. Pure: bytes and their provenance in, a decision out; no bus, no clock.
+
+`CommandGate.admit(payload, attachment, source, following)` takes an activation's bytes, its
+Zenoh attachment and source (`fesloop.nodes.provenance`) and whether the stimulator is
+following a controller now (state "stimulating"), and returns the `Activation` to act on,
+`MALFORMED` (bytes from the controller that are no activation: the core answers with zero), or
+None (dropped: no output, the watchdog covers the gap). Checked in this order, each refusal
+counted under its reason (`REASONS`)::
+
+    unauthenticated   a session key is set and the attachment is not the payload's tag
+    foreign_source    following, and the Zenoh source is not the one followed
+    malformed         the bytes are no Activation (not JSON, wrong schema, NaN, out of range)
+    replayed_seq      following, and seq is not above the last acted on
+    stale_tick        following, and tick is below the last acted on
+    future_tick       following, and tick is more than `max_tick_jump` above it
+
+While not following (armed and waiting, after a watchdog trip, a reset), the next activation
+that passes the first three becomes the one followed: its source, seq and tick are where the
+checks start again. So a controller restarted by hand (a new Zenoh source, seq from 0) takes
+over once the watchdog has stopped the output, and never while the loop runs. Without a key, a
+stranger that speaks first after such a stop is followed too: the key (and Zenoh's access
+control) closes that. The counters add up: ``received`` = the sum of the ``rejected_*`` counts +
+what was handed on (the core counts those as accepted or blocked).
+"""
+
+from __future__ import annotations
+
+from fesloop.msgs.codec import DecodeError, decode
+from fesloop.msgs.types import Activation
+from fesloop.nodes.provenance import authentic
+
+__all__ = ["REASONS", "MALFORMED", "CommandGate"]
+
+REASONS = ("unauthenticated", "foreign_source", "malformed", "replayed_seq", "stale_tick", "future_tick")
+
+MALFORMED = object()
+"""What the stimulator is handed for a command that failed to decode: it answers with zero."""
+
+
+class CommandGate:
+    """The checks of the module docstring; `counters` by reason, `reason` of the last refusal."""
+
+    def __init__(self, key: bytes | None = None, max_tick_jump: int = 11):
+        self.key = key
+        self.max_tick_jump = max_tick_jump
+        self.counters = {"received": 0, **{f"rejected_{reason}": 0 for reason in REASONS}}
+        self.source: str | None = None  # the source followed
+        self.last_seq = self.last_tick = -1
+        self.reason = ""
+
+    def admit(self, payload: bytes, attachment: bytes | None, source: str, following: bool):
+        self.counters["received"] += 1
+        if self.key is not None and not authentic(self.key, payload, attachment):
+            return self._refuse("unauthenticated")
+        following = following and self.source is not None
+        if following and source != self.source:
+            return self._refuse("foreign_source")
+        try:
+            activation = decode(Activation, payload)
+        except DecodeError:
+            self._refuse("malformed")
+            return MALFORMED
+        if following:
+            if activation.seq <= self.last_seq:
+                return self._refuse("replayed_seq")
+            if activation.tick < self.last_tick:
+                return self._refuse("stale_tick")
+            if activation.tick > self.last_tick + self.max_tick_jump:
+                return self._refuse("future_tick")
+        self.source, self.last_seq, self.last_tick = source, activation.seq, activation.tick
+        return activation
+
+    def _refuse(self, reason: str) -> None:
+        self.counters[f"rejected_{reason}"] += 1
+        self.reason = reason
+        return None
