@@ -16,9 +16,11 @@ counted under its reason (`REASONS`)::
     future_tick       following, and tick is more than `max_tick_jump` above it
 
 While not following (armed and waiting, after a watchdog trip, a reset), the next activation
-that passes the first three becomes the one followed: its source, seq and tick are where the
-checks start again. So a controller restarted by hand (a new Zenoh source, seq from 0) takes
-over once the watchdog has stopped the output, and never while the loop runs. Without a key, a
+that passes the first three and answers a newer tick than the last one acted on (else:
+stale_tick) becomes the one followed: its source and seq are where the checks start again. So
+a controller restarted by hand (a new Zenoh source, seq from 0, the plant's current tick)
+takes over once the watchdog has stopped the output, and never while the loop runs; a copy of
+an old signed command, replayed from another session after a stop, does not. Without a key, a
 stranger that speaks first after such a stop is followed too: the key (and Zenoh's access
 control) closes that. The counters add up: ``received`` = the sum of the ``rejected_*`` counts +
 what was handed on (the core counts those as accepted or blocked).
@@ -68,6 +70,10 @@ class CommandGate:
                 return self._refuse("stale_tick")
             if activation.tick > self.last_tick + self.max_tick_jump:
                 return self._refuse("future_tick")
+        elif activation.tick <= self.last_tick:
+            # a new source answers a newer joint state than the last command acted on; a copy
+            # of an old signed command, replayed by another session after a stop, does not
+            return self._refuse("stale_tick")
         self.source, self.last_seq, self.last_tick = source, activation.seq, activation.tick
         return activation
 

@@ -59,6 +59,17 @@ class Peer:
                 out.append((payload, when))
         return out
 
+    def collect_all(self, seconds: float) -> list[tuple[str, bytes, float]]:
+        """(topic, payload, monotonic receive time) of every sample arriving within `seconds`."""
+        out = []
+        deadline = time.monotonic() + seconds
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                out.append(self.inbox.get(timeout=remaining))
+            except queue.Empty:
+                break
+        return out
+
     def drain(self) -> None:
         while True:
             try:
@@ -82,10 +93,12 @@ def open_peer():
         peer.close()
 
 
-def start_node(name: str, config, connect: list[str], listen: str | None = None) -> subprocess.Popen:
+def start_node(name: str, config, connect: list[str], listen: str | None = None, env=None) -> subprocess.Popen:
+    """Start node `name` (`env`: extra environment variables, e.g. the session key)."""
     settings = ZenohSettings(listen=(listen or f"tcp/127.0.0.1:{free_port()}",), connect=tuple(connect), gossip=False)
     command = [sys.executable, "-m", "fesloop.cli", "node", name, "--config", str(config), *endpoint_arguments(settings)]
-    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, **env} if env else None)
 
 
 @contextmanager
