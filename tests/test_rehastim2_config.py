@@ -12,7 +12,7 @@ from fesloop.nodes.stimulation import parse_stimulator_config
 BAD = [
     ('port = "/dev/nonexistent-rehastim"\n[stimulator.channels.knee_flexor]\ndevice_channel = 9',
      "stimulator.channels.knee_flexor.device_channel: expected a whole number in [1, 8], got 9"),
-    ('port = "/dev/nonexistent-rehastim"\n[stimulator.channels.hip_flexor]\ncurrent_ma = 140\nmax_current_ma = 140',
+    ('port = "/dev/nonexistent-rehastim"\n[stimulator.channels.hip_flexor]\ncurrent_ma = 140\nmax_current_ma = 140\nmax_charge_uc = 60',
      "stimulator.channels.hip_flexor.max_current_ma: expected a number in (0, 130] (mA, the RehaStim 2's range), "
      "got 140.0"),
     ('port = "/dev/nonexistent-rehastim"\n[stimulator.channels.knee_extensor]\nsaturation_pulse_width_us = 600\n'
