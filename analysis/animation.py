@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from fesloop.errors import UserError
+from fesloop.whole_file import whole
 
 __all__ = ["pose_points", "frame_times", "subject_for", "Animator", "AnimationResult", "animate", "FOOT_FRACTION",
            "LEG_COLOUR", "GHOST_COLOUR", "BACKGROUND", "FIGURE_SIZE_IN", "DPI", "MAX_GIF_FRAMES"]
@@ -261,7 +262,7 @@ def animate(path: str | os.PathLike, out: str | os.PathLike, *, fps: float = 25.
     subject, subject_source = subject_for(source, model)
     animator = Animator(source, subject, times)
     try:
-        with writer.saving(animator.figure, str(out), dpi=DPI):
+        with whole(out) as partial, writer.saving(animator.figure, str(partial), dpi=DPI):
             for index, t in enumerate(times):
                 writer.add_frame(animator.render(float(t)))
                 if progress is not None and index and index % 100 == 0:

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from fesloop.errors import UserError
+from fesloop.whole_file import whole
 
 __all__ = ["save_figure", "plot_simulation", "plot_session"]
 
@@ -25,7 +26,8 @@ def save_figure(figure, path: Path) -> Path:
     plt = _pyplot()
     figure.tight_layout()
     try:
-        figure.savefig(path, dpi=110)
+        with whole(path) as partial:
+            figure.savefig(partial, dpi=110)
     except OSError as error:
         raise UserError(f"{path}: cannot write figure ({error.strerror})") from None
     finally:

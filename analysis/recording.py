@@ -9,7 +9,8 @@ recorder writes in arrival order, so log_time never goes back within a topic exc
 clock steps), each as an `Entry` (log_time_ns, publish_time_ns, sequence, data): log_time =
 when the recorder received it, publish_time = the sender's ``stamp_ns``, sequence = the
 sender's ``seq`` modulo 2**32 (``data["seq"]`` has the full value), data = the decoded JSON
-object. Payloads that are not a JSON object are kept apart, raw, in `Session.undecodable`.
+object. Payloads that are not a valid message of their topic (not JSON, or not its message
+type: a damaged file, a stranger on the bus) are kept apart, raw, in `Session.undecodable`.
 
 A file with a summary (finished cleanly) is read through it (``make_reader``). A file without
 one (its writer was killed) is scanned linearly (``NonSeekingReader``): every complete chunk
@@ -26,12 +27,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import msgspec
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Attachment, Metadata
 
 from fesloop.errors import UserError
+from fesloop.msgs.topics import TOPICS
 from fesloop.nodes.recording import parse_json
 
 __all__ = ["Entry", "Session", "read_session", "open_recording", "MCAP_MAGIC"]
@@ -140,6 +143,9 @@ def _has_footer(stream) -> bool:
     return stream.read(len(MCAP_MAGIC)) == MCAP_MAGIC
 
 
+_TOPIC_TYPES = {name: cls for cls, name in TOPICS.items()}  # "joint_state" -> JointState
+
+
 class _Sinks:
     """Per-channel append targets, set up at the first message of each channel."""
 
@@ -161,7 +167,10 @@ class _Sinks:
             elif schema is not None:
                 decoded = (schema.name, None)
             session.schemas[topic] = decoded
-        sink = (entries, topic)
+        # a payload that is not a valid message of its topic (a damaged file, a stranger on the
+        # bus) is kept apart: every reader of `messages` may then rely on the message's fields
+        kind = _TOPIC_TYPES.get(topic.split("/", 1)[-1])
+        sink = (entries, topic, None if kind is None else msgspec.json.Decoder(kind, strict=True).decode)
         self.by_channel[channel.id] = sink
         return sink
 
@@ -178,10 +187,19 @@ def _collect(messages, session: Session) -> None:
             sink = sinks.open(schema, channel)
         data = message.data
         decoded = parse(data)
-        if type(decoded) is dict:
+        if type(decoded) is dict and (sink[2] is None or _valid(sink[2], data)):
             sink[0].append(Entry(message.log_time, message.publish_time, message.sequence, decoded))
         else:
             undecodable.setdefault(sink[1], []).append((message.log_time, data))
+
+
+def _valid(check, data: bytes) -> bool:
+    """True if `data` is a valid message of the type `check` decodes (about 1 us)."""
+    try:
+        check(data)
+    except (msgspec.DecodeError, UnicodeDecodeError, RecursionError):
+        return False
+    return True
 
 
 def _read_indexed(stream, session: Session) -> bool:
@@ -220,6 +238,7 @@ def _read_linear(stream, session: Session) -> None:
 def _read_metadata_and_attachments(stream, session: Session) -> None:
     """Walk the records by their length prefixes, parsing only Metadata and Attachment (mcap's
     readers would decompress the chunks and parse every message index again)."""
+    size = stream.seek(0, os.SEEK_END)
     stream.seek(len(MCAP_MAGIC))
     wanted = {Opcode.METADATA: Metadata, Opcode.ATTACHMENT: Attachment}
     while True:
@@ -227,8 +246,8 @@ def _read_metadata_and_attachments(stream, session: Session) -> None:
         if len(head) < 9:
             return  # the end of a cut file
         opcode, length = head[0], int.from_bytes(head[1:], "little")
-        if opcode == Opcode.FOOTER:
-            return
+        if opcode == Opcode.FOOTER or stream.tell() + length > size:
+            return  # the end, or a damaged length (seeking past 2**63 is an OSError): keep what came before
         kind = wanted.get(opcode)
         if kind is None:
             stream.seek(length, os.SEEK_CUR)

@@ -53,6 +53,7 @@ import numpy as np
 from fesloop.analysis.pulse_log import PulseLog, device_channels, find_pulse_log, read_pulse_log
 from fesloop.errors import UserError
 from fesloop.leg.layout import MUSCLES
+from fesloop.whole_file import write_text
 
 __all__ = ["SourceData", "load_source", "session_report", "write_report", "stimulation_delivered",
            "recorded_latencies_ns", "tick_period_stats", "events", "pulse_session_time", "MCAP_MAGIC"]
@@ -387,7 +388,7 @@ def write_report(path: str | os.PathLike, out_dir: str | os.PathLike | None = No
     json_path = out / "report.json"
     report["json"] = str(json_path)
     try:
-        json_path.write_text(json.dumps(_finite(report), indent=2) + "\n", encoding="utf-8")
+        write_text(json_path, json.dumps(_finite(report), indent=2) + "\n")
     except OSError as error:
         raise UserError(f"{json_path}: cannot write the report ({error.strerror or error})") from None
     return report

@@ -30,6 +30,7 @@ from fesloop.leg import effects as effect_registry
 from fesloop.leg.parameters import (JOINTS, MUSCLES, EffectConfig, Muscle, Muscles, Passive,
                                     PassiveJoint, Segment, Subject)
 from fesloop.schema import Table, invalid, number, parse, read_toml
+from fesloop.whole_file import write_text
 
 __all__ = ["load_subject", "parse_subject", "dump_subject", "save_subject", "update_subject_text",
            "default_subject_path", "SubjectTable"]
@@ -216,5 +217,5 @@ def _update(document, values: dict) -> None:
 
 def save_subject(subject: Subject, path: str | Path) -> Path:
     path = Path(path)
-    path.write_text(dump_subject(subject), encoding="utf-8")
+    write_text(path, dump_subject(subject))
     return path

@@ -23,6 +23,7 @@ import numpy as np
 
 from fesloop.leg.csvfile import read_columns
 from fesloop.leg.layout import MUSCLES
+from fesloop.whole_file import whole
 
 __all__ = ["Trial", "read_trial", "write_trial", "TRIAL_COLUMNS"]
 
@@ -96,7 +97,7 @@ def write_trial(trial: Trial, path: str | Path, *, inputs: bool = True) -> Path:
     if inputs:
         header += list(LEVEL_COLUMNS) + list(TORQUE_COLUMNS)
         columns += [trial.levels[:, i] for i in range(4)] + [trial.torques[:, i] for i in range(2)]
-    with path.open("w", newline="", encoding="utf-8") as handle:
+    with whole(path) as partial, partial.open("w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
         writer.writerow(header)
         for row in zip(*columns):

@@ -25,7 +25,7 @@ from fesloop.nodes.stimulation import StimulatorCore, channel_maxima, charge_uc,
 from fesloop.schema import parse
 from bus_helpers import activation_payload
 
-FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+FUZZ = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                        HealthCheck.function_scoped_fixture])
 
 

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from fesloop.errors import UserError
+from fesloop.whole_file import write_text
 
 # the candidates of fesloop.analysis.discover.space.CANDIDATES, spelt out so `--help` stays light
 _CANDIDATES = ("fatigue", "fatigue_reserve", "stretch_reflex", "passive_hysteresis", "joint_friction",
@@ -113,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
         figures.mkdir(parents=True, exist_ok=True)
         report["figures"] = [str(p) for p in draw_figures(discovery, figures)]
     try:
-        report_path.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+        write_text(report_path, json.dumps(report, indent=2) + "\n")
     except OSError as error:
         raise UserError(f"--report {report_path}: cannot write ({error.strerror})") from None
     _print_summary(report, discovery, report_path)

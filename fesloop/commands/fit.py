@@ -20,6 +20,7 @@ import math
 from pathlib import Path
 
 from fesloop.errors import UserError
+from fesloop.whole_file import write_text
 
 # the muscles of fesloop.leg.layout.MUSCLES, spelt out so that `--help` does not import the model
 _MUSCLES = ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor")
@@ -96,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
         model = default_subject_path() if str(args.model) == "default" else Path(args.model)
         text = update_subject_text(model.read_text(encoding="utf-8-sig"), fit.subject, source=f"{args.out} (fitted)")
         try:
-            Path(args.out).write_text(text, encoding="utf-8")
+            write_text(args.out, text)
         except OSError as error:
             raise UserError(f"{args.out}: cannot write ({error.strerror})") from None
     if args.plot:
@@ -105,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
                    "out": args.out, "plot": args.plot, "changed": list(fit.changed)})
     if args.json:
         try:
-            Path(args.json).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+            write_text(args.json, json.dumps(report, indent=2) + "\n")
         except OSError as error:
             raise UserError(f"{args.json}: cannot write ({error.strerror})") from None
     print("\n".join(lines))

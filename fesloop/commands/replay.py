@@ -22,10 +22,10 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 
 from fesloop.errors import UserError
 from fesloop.nodes.endpoints import add_endpoint_arguments, endpoint_settings
+from fesloop.whole_file import write_text
 
 __all__ = ["add_arguments", "run", "parse_rate"]
 
@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     say(_format(summary))
     if args.json:
         try:
-            Path(args.json).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+            write_text(args.json, json.dumps(summary, indent=2) + "\n")
         except OSError as error:
             raise UserError(f"{args.json}: cannot write the summary ({error.strerror})") from None
     return 0

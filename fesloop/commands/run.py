@@ -11,9 +11,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 from fesloop.errors import UserError
+from fesloop.whole_file import write_text
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,7 +51,7 @@ def run_session(config_path, *, json_path=None, progress=None) -> dict:
         print(f"fesloop run: nodes exited with errors: {failed}", file=sys.stderr)
     if json_path:
         try:
-            Path(json_path).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+            write_text(json_path, json.dumps(summary, indent=2) + "\n")
         except OSError as error:
             raise UserError(f"{json_path}: cannot write the summary ({error.strerror})") from None
     return summary

@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 from fesloop.errors import UserError
+from fesloop.whole_file import write_text
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -52,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
                "duration_s": trial.duration, "rms_deg": {"hip": hip_rms, "knee": knee_rms},
                "out": args.out, "plot": args.plot}
     if args.json:
-        Path(args.json).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        write_text(args.json, json.dumps(summary, indent=2) + "\n")
     print(f"simulated {subject.name} on {trial.name}: {trial.time.size} samples, {trial.duration:.2f} s")
     print(f"  measured vs simulated RMS: hip {hip_rms:.2f} deg, knee {knee_rms:.2f} deg")
     for label, path in (("angles", args.out), ("figure", args.plot), ("summary", args.json)):

@@ -19,6 +19,7 @@ import math
 from pathlib import Path
 
 from fesloop.errors import UserError
+from fesloop.whole_file import write_text
 
 _JOINT_CHOICES = {"knee": ("knee",), "hip": ("hip",), "both": ("knee", "hip")}
 
@@ -162,6 +163,6 @@ def plot_result(result, directory: Path) -> list[Path]:
 
 def _write_json(path: Path, data: dict) -> None:
     try:
-        path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+        write_text(path, json.dumps(data, indent=2) + "\n")
     except OSError as error:
         raise UserError(f"{path}: cannot write ({error.strerror})") from None
