@@ -405,4 +405,10 @@ def test_counts_gaps_per_publisher_and_reads_stamps_cheaply_but_safely(tmp_path)
     with open(writer.path, "rb") as f:
         broken = [m for _, c, m in make_reader(f).iter_messages() if m.log_time == 5_008]
     assert (broken[0].publish_time, broken[0].sequence) == (1008, 8)
-    assert [(e.publish_time_ns, e.sequence) for e in session.topic("activation")] == [(44, 3), (7_002, 0)]
+    with open(writer.path, "rb") as f:
+        stamps = [(m.publish_time, m.sequence) for _, c, m in make_reader(f).iter_messages()
+                  if c.topic == "leg/activation" and m.log_time in (7_000, 7_002)]
+    assert stamps == [(44, 3), (7_002, 0)]
+    # none of them is an Activation: the reader keeps them apart, raw
+    assert session.topic("activation") == [] and [t for t, _ in session.undecodable["leg/activation"]] == [
+        7_000, 7_001, 7_002]

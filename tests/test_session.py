@@ -56,8 +56,12 @@ def test_lockstep_session_equals_the_offline_loop(tmp_path):
 
 @pytest.mark.bus
 def test_a_session_without_the_recorder_still_prints_its_summary(tmp_path):
-    config = write_config(tmp_path, "unrecorded", mode="lockstep", duration_s=1.0, recorder=False)
+    config = write_config(tmp_path, "unrecorded", mode="lockstep", duration_s=1.0, recorder=False,
+                          stimulator="[stimulator.channels.knee_extensor]\nmax_level = 0.5")
     summary, completed = run_session(config, tmp_path)
+    # each channel's most, as a stimulator's instructions for use state it (0.5 -> 250 us at 60 mA)
+    assert ("  stimulation at most: hip_flexor 60 mA, 400 us, 24 uC, 30 Hz; hip_extensor 60 mA, 400 us, 24 uC, 30 Hz; "
+            "knee_flexor 60 mA, 400 us, 24 uC, 30 Hz; knee_extensor 60 mA, 250 us, 15 uC, 30 Hz\n") in completed.stdout
     assert summary["ticks"] == 101 and summary["missed"] == 0 and summary["complete"]
     assert summary["recording"] is None and summary["rms_deg"] == {"hip": None, "knee": None}
     assert summary["latency_us"]["p50"] > 0
