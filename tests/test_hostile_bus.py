@@ -16,6 +16,7 @@ import os
 import random
 import statistics
 import time
+from contextlib import contextmanager
 
 import pytest
 import zenoh
@@ -90,6 +91,23 @@ def open_intruder(endpoint: str):
     return session
 
 
+@contextmanager
+def stimulator_and_intruder(config, peer, env=None):
+    """The stimulator node, alive, and an intruder's session connected straight to it; both
+    stopped on the way out."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # the stimulator's, where the intruder connects
+    stimulator = start_node("stimulator", config, [peer.endpoint], listen=endpoint, env=env)
+    intruder = None
+    try:
+        peer.wait_alive("stimulator")
+        intruder = open_intruder(endpoint)
+        yield stimulator, intruder
+    finally:
+        stop_node(stimulator)
+        if intruder is not None:
+            intruder.close()
+
+
 class Controller:
     """The legitimate controller: one publisher, signed, with Zenoh source info."""
 
@@ -127,12 +145,7 @@ def test_ten_thousand_hostile_messages(tmp_path):
     expected = {"rejected_malformed": PER_KIND, "rejected_replayed_seq": PER_KIND, "rejected_stale_tick": PER_KIND,
                 "rejected_future_tick": PER_KIND, "rejected_foreign_source": PER_KIND}
     with open_peer() as peer:
-        endpoint = f"tcp/127.0.0.1:{free_port()}"  # the stimulator's, where the intruder connects
-        stimulator = start_node("stimulator", config, [peer.endpoint], listen=endpoint, env={KEY_ENV: key.hex()})
-        intruder = None
-        try:
-            peer.wait_alive("stimulator")
-            intruder = open_intruder(endpoint)
+        with stimulator_and_intruder(config, peer, {KEY_ENV: key.hex()}) as (stimulator, intruder):
             cpu_start_s = process_cpu_s(stimulator.pid)
             controller = Controller(peer.session, key)
             second = intruder.declare_publisher("leg/activation", congestion_control=zenoh.CongestionControl.BLOCK,
@@ -200,10 +213,6 @@ def test_ten_thousand_hostile_messages(tmp_path):
                 if counters and counters["received"] == TOTAL:
                     break
             cpu_s = process_cpu_s(stimulator.pid) - cpu_start_s
-        finally:
-            stop_node(stimulator)
-            if intruder is not None:
-                intruder.close()
         samples += peer.collect_all(0.5)
     statuses = [decode(StimulatorStatus, p) for t, p, _ in samples if t == "stimulator/status"]
     counters = statuses[-1].counters  # the final one, at deactivate
@@ -240,8 +249,10 @@ def test_ten_thousand_hostile_messages(tmp_path):
     assert len(answered) >= LEGIT * 0.99
     latency_ms = sorted((answered[seq] - controller.sent[seq]) * 1e3 for seq in answered)
     p99 = latency_ms[int(0.99 * (len(latency_ms) - 1))]
+    quiet_ms = statistics.median((answered[seq] - controller.sent[seq]) * 1e3 for seq in answered if seq < 20)
     print(f"hostile: {TOTAL} sent in {send_s:.1f} s, {len(answered)}/{LEGIT} legitimate commands answered, "
-          f"latency median {statistics.median(latency_ms):.2f} ms p99 {p99:.2f} ms, sender lag at most "
+          f"latency median {statistics.median(latency_ms):.2f} ms (before the attack {quiet_ms:.2f} ms, ratio "
+          f"{statistics.median(latency_ms) / quiet_ms:.1f}) p99 {p99:.2f} ms, sender lag at most "
           f"{lag_s * 1e3:.0f} ms; stimulator CPU {cpu_s:.2f} s ({cpu_s / TOTAL * 1e6:.0f} us a message); {counters}")
     assert statistics.median(latency_ms) < 20 and p99 < 200  # generous: a tenfold regression, not noise
 
@@ -251,12 +262,7 @@ def test_without_a_key_a_second_publisher_is_not_followed(tmp_path):
     first acted on; a second session's full activations are counted as foreign and change nothing."""
     config = write_config(tmp_path, "open", mode="realtime", recorder=False, stimulator=STIMULATOR)
     with open_peer() as peer:
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
-        stimulator = start_node("stimulator", config, [peer.endpoint], listen=endpoint)
-        intruder = None
-        try:
-            peer.wait_alive("stimulator")
-            intruder = open_intruder(endpoint)
+        with stimulator_and_intruder(config, peer) as (stimulator, intruder):
             publisher = peer.session.declare_publisher("leg/activation", express=True)
             second = intruder.declare_publisher("leg/activation", express=True)
             for tick in range(100):
@@ -268,10 +274,6 @@ def test_without_a_key_a_second_publisher_is_not_followed(tmp_path):
                                source_info=zenoh.SourceInfo(second.id, tick))
                 time.sleep(0.01)
             samples = peer.collect_all(0.5)
-        finally:
-            stop_node(stimulator)
-            if intruder is not None:
-                intruder.close()
         samples += peer.collect_all(0.5)
     stims = [decode(Stimulation, p) for t, p, _ in samples if t == "stim"]
     counters = [decode(StimulatorStatus, p) for t, p, _ in samples if t == "stimulator/status"][-1].counters
