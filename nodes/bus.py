@@ -207,8 +207,8 @@ class NodeBus:
     waits_on: str | None = None  # read with `receive`, straight from Zenoh (see the module docstring)
     wake_period_s: float = 0.1  # waits_on: the longest a wait goes without looking at the clock
     # who sent a command (fesloop.nodes.provenance): `signs` topics are put with an attachment
-    # signing the payload under `key` and with Zenoh source info; with `provenance`, a waits_on
-    # sample's Inbound carries its attachment and source
+    # signing the payload under `key` and with Zenoh source info; with `provenance`, every
+    # received sample's Inbound carries its attachment and source
     signs: tuple[str, ...] = ()
     key: bytes | None = None
     provenance: bool = False
@@ -247,6 +247,13 @@ class NodeBus:
         def hand_over(sample, _put=put, _cut=prefix_length):
             _put(Inbound(str(sample.key_expr)[_cut:], sample.payload.to_bytes(), time.time_ns(),
                          time.monotonic_ns()))
+
+        if self.provenance:
+            def hand_over(sample, _put=put, _cut=prefix_length):  # noqa: F811 - with the signature
+                attachment = sample.attachment
+                _put(Inbound(str(sample.key_expr)[_cut:], sample.payload.to_bytes(), time.time_ns(),
+                             time.monotonic_ns(), attachment=None if attachment is None else attachment.to_bytes(),
+                             source=source_name(sample)))
 
         for topic in self.publishes:
             self._publishers[topic] = self._declare_publisher(topic)

@@ -46,7 +46,8 @@ class CommandGate:
     def __init__(self, key: bytes | None = None, max_tick_jump: int = 11):
         self.key = key
         self.max_tick_jump = max_tick_jump
-        self.counters = {"received": 0, **{f"rejected_{reason}": 0 for reason in REASONS}}
+        self.counters = {"received": 0, **{f"rejected_{reason}": 0 for reason in REASONS},
+                         "rejected_unsigned_reset": 0}  # e-stop resets, counted by the node (not received)
         self.source: str | None = None  # the source followed
         self.last_seq = self.last_tick = -1
         self.reason = ""

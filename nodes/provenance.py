@@ -19,7 +19,6 @@ where no key is set (a node started by hand, a test playing the controller).
 
 from __future__ import annotations
 
-import hashlib
 import hmac
 import os
 import secrets
@@ -47,7 +46,7 @@ def session_key(environ=os.environ) -> bytes | None:
 
 def tag(key: bytes, payload: bytes) -> bytes:
     """The attachment that signs `payload`."""
-    return hmac.new(key, payload, hashlib.sha256).digest()[:TAG_BYTES]
+    return hmac.digest(key, payload, "sha256")[:TAG_BYTES]  # the one-shot C path: ~1 us
 
 
 def authentic(key: bytes, payload: bytes, attachment: bytes | None) -> bool:

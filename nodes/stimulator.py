@@ -11,7 +11,7 @@ rest is counted by reason (``rejected_*`` in the status and the diagnostics) and
 message from the followed controller that fails to decode is handed to the core as a malformed
 command, which answers with zero output on every channel. The node arms the core when it starts;
 ``estop`` with reset = true clears the latch and re-arms (the operator who resets means to go
-on). On the way out (SIGTERM, SIGINT, or any error) it publishes zero.
+on); with a session key only a signed reset does. On the way out (SIGTERM, SIGINT, or any error) it publishes zero.
 
 The backend (`fesloop.nodes.rehastim2_backend`, ``[stimulator] backend``) gets the core's
 output: ``sim`` passes it on; ``rehastim2`` tells a RehaStim 2 and what goes out on ``stim`` is
@@ -49,7 +49,7 @@ from fesloop.msgs.codec import DecodeError, decode
 from fesloop.msgs.types import Activation, Diagnostics, EStop, JointState
 from fesloop.nodes.config import SessionConfig
 from fesloop.nodes.node import LoopNode, run_node
-from fesloop.nodes.provenance import session_key
+from fesloop.nodes.provenance import authentic, session_key
 from fesloop.nodes.recording import recording_path
 from fesloop.nodes.rehastim2_backend import DeviceError, make_backend
 from fesloop.nodes.stats import period_stats
@@ -134,11 +134,17 @@ class StimulatorNode(LoopNode):
             now_s = self.now()
         self.send(*step.update(activation, now_s, source))
 
-    def on_estop(self, payload: bytes, now_s: float) -> None:
+    def on_estop(self, payload: bytes, now_s: float, attachment: bytes | None = None) -> None:
+        """An e-stop is obeyed from anyone (stopping is always allowed); with a session key, a
+        reset (which re-arms) only when signed: a stranger cannot undo an operator's stop."""
         try:
             estop = decode(EStop, payload)
         except DecodeError:
             self.rejected += 1
+            return
+        if estop.reset and self.key is not None and not authentic(self.key, payload, attachment):
+            self.step.gate.counters["rejected_unsigned_reset"] += 1
+            self.send(None, self.step.status(force=True))
             return
         self.send(*self.step.update(estop, now_s))
 
@@ -214,7 +220,7 @@ class StimulatorNode(LoopNode):
                 self.periods.append(inbound.receive_monotonic_ns - self._last_activation_ns)
             self._last_activation_ns = inbound.receive_monotonic_ns
         elif inbound is not None and inbound.topic == "estop":
-            self.on_estop(inbound.payload, now_s)
+            self.on_estop(inbound.payload, now_s, inbound.attachment)
         self.on_timer(now_s)
         if self.step.core.state != "fault":   # the device's watchdog is fed here only: by a loop that runs
             try:

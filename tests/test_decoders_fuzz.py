@@ -159,8 +159,9 @@ def test_an_accepted_stimulator_config_keeps_every_channel_within_its_limits(cha
         return
     core = StimulatorCore(config)
     core.arm()
-    for level in (0.2, 0.5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0):  # up the rise limit to the top
-        out = core.apply([level] * 4, 0.0)
+    steps = math.ceil(1.0 / min(c.max_rise_per_tick for c in config.channels)) + 1
+    for _ in range(steps):  # up the rise limit to the top
+        out = core.apply([1.0] * 4, 0.0)
     for channel, delivered, most in zip(config.channels, out.channels, channel_maxima(config)):
         assert charge_uc(channel.current_ma, channel.saturation_pulse_width_us) <= channel.max_charge_uc * (1 + 1e-9)
         assert delivered.current_ma <= channel.max_current_ma

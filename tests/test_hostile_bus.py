@@ -24,6 +24,7 @@ import zenoh
 from fesloop.msgs.codec import decode
 from fesloop.msgs.types import Stimulation, StimulatorStatus
 from fesloop.nodes.bus import ZenohSettings, free_port, zenoh_config
+from fesloop.nodes.command_gate import REASONS
 from fesloop.nodes.provenance import KEY_ENV, new_session_key, tag
 from bus_helpers import activation_payload, open_peer, start_node, stop_node
 from session_configs import write_config
@@ -213,6 +214,17 @@ def test_ten_thousand_hostile_messages(tmp_path):
                 if counters and counters["received"] == TOTAL:
                     break
             cpu_s = process_cpu_s(stimulator.pid) - cpu_start_s
+            # anyone may stop; only the key holder may reset (re-arm): the intruder's reset is refused
+            estop = intruder.declare_publisher("leg/estop", congestion_control=zenoh.CongestionControl.BLOCK)
+            states = []
+            for reset, signed in ((False, False), (True, False), (True, True)):
+                payload = json.dumps({"seq": len(states), "stamp_ns": time.time_ns(), "reason": "test",
+                                      "source": "intruder", "reset": reset}).encode()
+                estop.put(payload, attachment=tag(key, payload) if signed else None)
+                got = peer.collect_all(0.5)
+                samples += got
+                states.append([decode(StimulatorStatus, p).state for t, p, _ in got if t == "stimulator/status"][-1])
+            assert states == ["stopped", "stopped", "armed"]
         samples += peer.collect_all(0.5)
     statuses = [decode(StimulatorStatus, p) for t, p, _ in samples if t == "stimulator/status"]
     counters = statuses[-1].counters  # the final one, at deactivate
@@ -224,13 +236,14 @@ def test_ten_thousand_hostile_messages(tmp_path):
     assert counters["rejected_unauthenticated"] == unsigned
     assert counters["accepted"] + counters["blocked"] == LEGIT
     assert counters["received"] == counters["accepted"] + counters["blocked"] + sum(
-        v for k, v in counters.items() if k.startswith("rejected_"))
+        counters[f"rejected_{reason}"] for reason in REASONS)
+    assert counters["rejected_unsigned_reset"] == 1 and counters["estops"] == 1
 
     # every output within the limits and explained by a legitimate command
     legit_source = f"test@{controller.source()}"
     before = {m: 0.0 for m in MUSCLES}
     for stim, _ in stims:
-        assert stim.cause in ("activation", "malformed", "stop")
+        assert stim.cause in ("activation", "malformed", "estop", "reset", "stop")
         assert stim.command_source in ("", legit_source) and stim.command_seq in controller.sent
         for muscle in MUSCLES:
             channel = getattr(stim, muscle)
