@@ -45,6 +45,10 @@ SAMPLES = [
                   late=1, missed=2, rejected=3, counters={"swaps": 1}),
     M.ControllerSwap(seq=0, stamp_ns=T, tick=500, from_controller="pid", to_controller="pid+feedforward",
                      accepted=False, reason="bumpless seeding failed"),
+    # which command an output answers (added later: the older recording's have the defaults)
+    M.Stimulation(seq=7, stamp_ns=T, tick=4, hip_flexor=CH, hip_extensor=CH, knee_flexor=CH, knee_extensor=CH,
+                  limited=False, command_seq=5, command_source="pid@91afc68a6f59b33cd24930010a246e06:6",
+                  cause="activation"),
 ]
 _ids = [f"{i}-{type(m).__name__}" for i, m in enumerate(SAMPLES)]
 
