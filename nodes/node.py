@@ -111,7 +111,7 @@ class LoopNode:
     on_demand: tuple[str, ...] = ()
     serves: tuple[str, ...] = ()
     signs: tuple[str, ...] = ()  # outputs put signed with the session key (fesloop.nodes.provenance)
-    provenance = False  # `answers` samples carry their signature and Zenoh source
+    provenance = False  # received samples carry their signature and Zenoh source (fesloop.nodes.bus)
     wake_period_s = 0.1  # `answers`: the longest a wait goes without looking at the clock and the inbox
 
     def __init__(self, config: SessionConfig, stop, realtime_priority: int = 0):

@@ -36,15 +36,10 @@ LIMITS = {"max_level": 0.6, "max_pulse_width_us": 300.0, "max_current_ma": 50.0,
           "max_rise_per_tick": 0.1}
 # a long watchdog: the controller's 100 Hz stays "followed" however loaded the machine is (the
 # watchdog has tests of its own); each channel's full-recruitment pulse, 40 mA x 300 us = 12 uC
-STIMULATOR = "watchdog_ms = 2000\n" + "".join(f"""[stimulator.channels.{muscle}]
-current_ma = 40.0
-saturation_pulse_width_us = 300.0
-max_level = {LIMITS['max_level']}
-max_pulse_width_us = {LIMITS['max_pulse_width_us']}
-max_current_ma = {LIMITS['max_current_ma']}
-max_charge_uc = {LIMITS['max_charge_uc']}
-max_rise_per_tick = {LIMITS['max_rise_per_tick']}
-""" for muscle in MUSCLES)
+CHANNEL = {"current_ma": 40.0, "saturation_pulse_width_us": 300.0, **LIMITS}
+STIMULATOR = "watchdog_ms = 2000\n" + "".join(
+    f"[stimulator.channels.{muscle}]\n" + "".join(f"{key} = {value}\n" for key, value in CHANNEL.items())
+    for muscle in MUSCLES)
 TOTAL = 10_000
 LEGIT = 1000  # 10 s at 100 Hz: the rest, ~900 a second, is what a loaded 2-core machine keeps up with
 PER_KIND = 200  # each of the controller's own bad commands: malformed, replayed, stale, future, and copied
