@@ -37,7 +37,7 @@ LIMITS = {"max_level": 0.6, "max_pulse_width_us": 300.0, "max_current_ma": 50.0,
 # a long watchdog: the controller's 100 Hz stays "followed" however loaded the machine is (the
 # watchdog has tests of its own); each channel's full-recruitment pulse, 40 mA x 300 us = 12 uC
 CHANNEL = {"current_ma": 40.0, "saturation_pulse_width_us": 300.0, **LIMITS}
-STIMULATOR = "watchdog_ms = 2000\n" + "".join(
+STIMULATOR = "watchdog_ms = 5000\n" + "".join(
     f"[stimulator.channels.{muscle}]\n" + "".join(f"{key} = {value}\n" for key, value in CHANNEL.items())
     for muscle in MUSCLES)
 TOTAL = 10_000
