@@ -52,6 +52,7 @@ __all__ = ["run_controller", "ControllerNode"]
 class ControllerNode(LoopNode):
     name = "controller"
     answers = "joint_state"
+    signs = ("activation",)  # with the session key the launcher gives (fesloop.nodes.provenance)
 
     def __init__(self, config: SessionConfig, stop, realtime_priority: int = 0):
         super().__init__(config, stop, realtime_priority)

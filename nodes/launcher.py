@@ -64,7 +64,9 @@ from fesloop.nodes.node import START_ORDER
 from fesloop.nodes.recorder import RECORDING_DONE, RECORDING_TO
 from fesloop.nodes.recorder_watch import RecorderLoss, RecorderWatch, describe_recording
 from fesloop.nodes.recording import check_recording_space, estimated_size_bytes
+from fesloop.nodes.provenance import KEY_ENV, new_session_key
 from fesloop.nodes.scheduling import realtime_permitted
+from fesloop.nodes.stimulation import channel_maxima
 
 __all__ = ["Launch", "launch", "say"]
 
@@ -74,6 +76,7 @@ VIEWER_START_TIMEOUT_S = 30.0
 # A token gone while the process runs: a node stopping normally exits within this; one that is
 # still there after it stopped answering (a stopped process, state T, is known at once)
 SILENT_GRACE_S = LEASE_MS / 1e3
+SIGNED = ("controller", "stimulator")  # share the session key: the controller signs, the stimulator checks
 SAFE_STOP_ORDER = ("controller", "stimulator", "plant", "recorder")  # stimulation to zero first
 
 
@@ -154,15 +157,18 @@ def launch(config_path: str | Path, *, progress=say, live: bool = False) -> Laun
     try:
         with NodeBus(LAUNCHER_NODE, _hub_settings(config, hub, progress), namespace=config.namespace,
                      subscribes=("diagnostics",)) as bus:
+            key_env = {**os.environ, KEY_ENV: new_session_key()}  # the controller signs, the stimulator checks
             for index, name in enumerate(names):
                 connect = [hub] + [endpoints[earlier] for earlier in names[:index]]
                 commands[name] = _node_command(name, config, endpoints[name], connect)
                 processes[name] = subprocess.Popen(
                     commands[name], stdout=subprocess.PIPE, stderr=None,
-                    text=True, start_new_session=True)  # Ctrl-C reaches the launcher only; it stops them in order
+                    text=True, start_new_session=True,  # Ctrl-C reaches the launcher only; it stops them in order
+                    env=key_env if name in SIGNED else None)
                 readers[name] = _collect_output(processes[name], result.stdout, name)
             progress(f"session {config.name}: {config.mode} at {config.rate_hz:g} Hz for {config.duration_s:g} s")
             progress("  nodes: " + ", ".join(f"{name} {endpoints[name]}" for name in names))
+            progress("  stimulation at most: " + "; ".join(m.line() for m in channel_maxima(config.stimulator_config)))
             if live:
                 _announce_viewer(bus, processes["viewer"], extra["viewer"][1], progress)
             plant = processes["plant"]
@@ -198,7 +204,7 @@ def launch(config_path: str | Path, *, progress=say, live: bool = False) -> Laun
                         _kill(processes[name])  # frozen: free its endpoint; it must not resume
                         waiting[name] = time.monotonic() + rejoin_s
                         progress(f"  waiting {rejoin_s:g} s for it to rejoin; restart it with: "
-                                 f"{_restart_command(commands[name])}")
+                                 f"{_restart_command(commands[name], key_env[KEY_ENV] if name in SIGNED else None)}")
                 if any(name not in waiting for name in result.lost) or \
                         any(time.monotonic() > deadline for deadline in waiting.values()):
                     progress(f"ending the session: {', '.join(result.lost)} lost; stimulation to zero first "
@@ -344,10 +350,13 @@ def _stopped(pid: int) -> bool:
         return False
 
 
-def _restart_command(command: list[str]) -> str:
+def _restart_command(command: list[str], session_key: str | None = None) -> str:
     """A node's command line as a user types it: the same endpoints, so that the nodes it had
-    reached, and those that had reached it (they redial), meet it again."""
-    return shlex.join(["fesloop", *command[command.index("fesloop.cli") + 1:]])
+    reached, and those that had reached it (they redial), meet it again; for the controller and
+    the stimulator, with the session key in its environment (the operator's terminal sees it; the
+    bus never does), without which the stimulator would refuse the restarted controller."""
+    line = shlex.join(["fesloop", *command[command.index("fesloop.cli") + 1:]])
+    return line if session_key is None else f"{KEY_ENV}={session_key} {line}"
 
 
 def _end_safely(processes: dict[str, subprocess.Popen], lost: dict[str, str], ever_alive: set[str]) -> None:

@@ -35,6 +35,7 @@ from pathlib import Path
 import pytest
 
 from fesloop.msgs.codec import decode
+from fesloop.nodes.provenance import KEY_ENV
 from fesloop.msgs.types import Activation, Diagnostics, JointState, Stimulation, StimulatorStatus
 from bus_helpers import Peer, stop_node
 from fesloop.nodes.bus import free_port
@@ -121,9 +122,17 @@ class Session:
         """Start `name` again by hand with the command the launcher printed; wait until it rejoined."""
         line = self.expect("restart it with: ")
         command = shlex.split(line.split("restart it with: ", 1)[1])
+        # as a shell runs it: NAME=value words first go to the command's environment
+        environment = dict(os.environ)
+        while "=" in command[0]:
+            key, _, value = command.pop(0).partition("=")
+            environment[key] = value
         assert command[:3] == ["fesloop", "node", name] and "--listen" in command
+        # the controller and the stimulator share the session's key (the controller signs its commands)
+        assert (KEY_ENV in environment) == (name in ("controller", "stimulator")) or KEY_ENV in os.environ
         self.restarted.append(subprocess.Popen([sys.executable, "-m", "fesloop.cli", *command[1:]],
-                                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
+                                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                               env=environment))
         self.node_pids[name] = self.restarted[-1].pid
         self.expect(f"node {name} rejoined")
 
