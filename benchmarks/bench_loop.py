@@ -206,12 +206,32 @@ def session(directory: Path, name: str, mode: str, rate_hz: float, seconds: floa
     return summary, cpu
 
 
-def cpu_line(per_tick: dict, floor_us: float) -> str:
+def cpu_line(per_tick: dict, floor_us: float, floor_name: str = "the bare ring") -> str:
     if not per_tick:
         return "CPU per tick: not measured (the plant did not say when its loop started)"
     total = sum(per_tick.values())
     nodes = ", ".join(f"{name} {us:.0f}" for name, us in per_tick.items())
-    return f"CPU per tick: {nodes} = {total:.0f} us ({total / floor_us:.2f}x the bare ring's {floor_us:.0f} us)"
+    return f"CPU per tick: {nodes} = {total:.0f} us ({total / floor_us:.2f}x {floor_name}'s {floor_us:.0f} us)"
+
+
+def realtime_cpu(cpu: NodeCpu, summary: dict) -> dict:
+    """CPU us per tick of each node over a session's loop: from the first to the last joint
+    state recorded (their receive times), start-up and shutdown left out."""
+    from fesloop.analysis.recording import read_session
+
+    states = read_session(summary["recording"]).topic("joint_state")
+    if len(states) < 2:
+        return {}
+    return cpu.per_tick_us(states[0].log_time_ns / 1e9, states[-1].log_time_ns / 1e9, len(states) - 1)
+
+
+def print_floors(floors: list) -> None:
+    """Every floor of issue 16 measured in this run: figure, floor, met or not, in one block."""
+    print(f"floors ({load()}):")
+    for name, figure, relation, floor, detail in floors:
+        met = figure >= floor if relation == ">=" else figure <= floor
+        print(f"  {name}: {figure:.3g} (floor {relation} {floor:g}) {'MET' if met else 'NOT MET'}"
+              f"{'  [' + detail + ']' if detail else ''}")
 
 
 def main() -> int:
@@ -235,21 +255,33 @@ def main() -> int:
                 f"a round trip = {floor['rate']:.0f} round trips/s ({floor['samples']}), CPU {floor['cpu_us']:.0f} us "
                 f"a round trip (all processes); {load()}")
 
+    floors: list = []
     pong = bare_ring(2, priority, 3000)
     print(ring_line("floor, bare 2-process ping-pong", pong))
     with tempfile.TemporaryDirectory(prefix="bench-loop-") as tmp:
         directory = Path(tmp)
         for rate in (100, 500, 1000) if args.only != "lockstep" else ():
-            result, _ = session(directory, f"realtime{rate}", "realtime", rate, seconds, priority)
+            result, cpu = session(directory, f"realtime{rate}", "realtime", rate, seconds, priority)
             latency = result["latency_us"]
             late_percent = 100.0 * result["late"] / max(1, result["ticks"])
+            deviation_p99 = result["period_deviation_us"]["p99"]
             print(f"realtime {rate} Hz, {seconds:g} s, recorder on: {result['ticks']} ticks, "
                   f"late {result['late']} ({late_percent:.3f} %), missed {result['missed']}; "
-                  f"tick period deviation p99 {result['period_deviation_us']['p99']} us "
+                  f"tick period deviation p99 {deviation_p99} us "
                   f"(max {result['period_deviation_us']['max']} us); latency state->stimulation (3 hops) "
                   f"p50 {latency['p50']} us, p99 {latency['p99']} us ({latency['p99'] / pong['p99_us']:.2f}x the "
                   f"ping-pong's p99 of {pong['p99_us']:.0f} us); {load()}")
+            print(f"  {cpu_line(realtime_cpu(cpu, result), pong['cpu_us'] * 1.5, 'the ping-pong x 1.5 (3 hops)')}")
+            if rate == 100:
+                floors.append(("100 Hz latency p99 / ping-pong p99", latency["p99"] / pong["p99_us"], "<=", 2.0,
+                               f"{latency['p99']} us / {pong['p99_us']:.0f} us"))
+            elif rate == 500:
+                floors.append(("500 Hz late ticks", result["late"], "<=", 0, f"of {result['ticks']}"))
+            else:
+                floors.append(("1 kHz late share %", late_percent, "<=", 0.1, f"{result['late']} of {result['ticks']}"))
+                floors.append(("1 kHz period deviation p99 us", deviation_p99, "<=", 200, ""))
         if args.only == "realtime":
+            print_floors(floors)
             return 0
         ticks = 3000 if args.quick else 12000
         # the ring just before and just after the session it is the floor of: the load moves
@@ -265,6 +297,8 @@ def main() -> int:
               f"= {bare_rate / ring_rate:.2f}x the bare 3-process ring's {ring_rate:.0f} round trips/s around it; "
               f"{load()}")
         print(f"  {cpu_line(bare_cpu, ring_cpu_us)}")
+        floors.insert(0, ("lockstep ticks/s / bare ring", bare_rate / ring_rate, ">=", 0.8,
+                          f"{bare_rate:.0f} / {ring_rate:.0f}"))
         result, cpu = session(directory, "lockstep", "lockstep", 100, ticks / 100, priority)
         from fesloop.analysis.recording import read_session
 
@@ -277,6 +311,7 @@ def main() -> int:
               f"{load()}")
         per_tick = cpu.per_tick_us(states[0].log_time_ns / 1e9, states[-1].log_time_ns / 1e9, len(states) - 1)
         print(f"  {cpu_line(per_tick, ring_cpu_us)}")
+    print_floors(floors)
     return 0
 
 

@@ -26,6 +26,15 @@ level never leaves the publisher. It accepts what converts exactly: numpy intege
 fields, any real number (numpy floats too) for float fields; a bool field takes only True or
 False (not numpy.bool_: write bool(x)).
 
+Validated once: ``encode(msg, check=False)`` is msgspec's encoder alone (no decode-back), for
+what a node's own step built from values it already holds to their ranges (`fesloop.nodes.node`
+publishes that way). Every receiver decodes strictly, so nothing it writes is trusted
+unchecked: a value out of range (or a NaN, which msgspec writes as null) is refused where it
+arrives, and a stimulator answers a refused command with zero. For a message as the steps
+build them (floats in float fields) the bytes are those of the checked encode, so a recording
+is the same either way (``tests/test_msgs.py``); the check cost 3-8 us a message of the ~11 a
+tick.
+
 Speed: about a microsecond per encode and per decode of a JointState;
 `benchmarks/bench_msgs.py` measures it against the stdlib json and the previous codec.
 """
@@ -81,11 +90,18 @@ _canonical = msgspec.json.Encoder().encode  # of a decoded message: builtins onl
 
 # --- the public functions ------------------------------------------------------------------
 
-def encode(msg: Message) -> bytes:
-    """The compact JSON of `msg` as UTF-8 bytes; EncodeError if a field breaks its definition."""
+def encode(msg: Message, check: bool = True) -> bytes:
+    """The compact JSON of `msg` as UTF-8 bytes; EncodeError if a field breaks its definition.
+    check=False: no check (see the module docstring: for messages our own code built)."""
     decoder = _DECODERS.get(type(msg))
     if decoder is None:
         raise TypeError(f"not a fesloop message type: {type(msg).__name__}")
+    if not check:
+        try:
+            return _encode(msg)
+        except (TypeError, ValueError, msgspec.MsgspecError) as error:  # a value no JSON carries
+            field, reason = _bad_leaf(msg) or _where(error)
+            raise EncodeError(type(msg).__name__, field, reason) from None
     try:
         # What a receiver would refuse is not sent: the same decoder decides. The bytes are those
         # of the decoded message, so a float field holding an int (or a numpy number) is written

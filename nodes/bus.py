@@ -229,7 +229,7 @@ class NodeBus:
         if self.waits_on is not None:
             key = f"{self.namespace}/{self.waits_on}"
             self._direct = self._session.declare_subscriber(key, zenoh.handlers.FifoChannel(DIRECT_CAPACITY))
-            self._waker = waker = Waker(self._session, key, self.wake_period_s)
+            self._waker = waker = Waker(self._session, key)
 
             def put(inbound, _put=inbox.put, _poke=waker.poke):  # the loop may be waiting in Zenoh
                 _put(inbound)
@@ -318,29 +318,39 @@ class NodeBus:
     def receive(self, timeout_s: float | None) -> Inbound | None:
         """The next inbound sample, waiting at most timeout_s (None: forever; 0: no wait), or
         None. With `waits_on`, the inbox first, then the direct topic; the waker ends a wait at
-        its deadline (a thread wake-up late, some 10-100 us)."""
+        its deadline (a thread wake-up late, some 10-100 us) and every `wake_period_s` (so that
+        signal handlers run), publishing nothing when a sample comes first."""
         if self._direct is None:
             return self.inbox.get(timeout_s)
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        no_wait = deadline is not None and timeout_s <= 0
-        waker = self._waker
-        if not no_wait:
-            waker.wake_at(deadline)
-        waker.armed = not no_wait  # before the inbox is looked at: a poke after that wakes the wait
+        direct = self._direct
+        if timeout_s is not None and timeout_s <= 0:
+            inbound = self.inbox.get(0)
+            if inbound is not None:
+                return inbound
+            sample = direct.try_recv()
+            while sample is not None and sample.kind == _DELETE:  # a wake-up that came late: none needed now
+                sample = direct.try_recv()
+            return None if sample is None else self._inbound(sample)
+        now = time.monotonic()
+        deadline = None if timeout_s is None else now + timeout_s
+        waker, period = self._waker, self.wake_period_s
         try:
             while True:
+                waker.arm(now + period if deadline is None or deadline - now > period else deadline)
                 inbound = self.inbox.get(0)
                 if inbound is not None:
                     return inbound
-                sample = self._direct.try_recv() if no_wait else self._direct.recv()
-                if sample is None:
-                    return None
+                sample = direct.recv()
                 if sample.kind != _DELETE:  # a DELETE is the waker's (see fesloop.nodes.waker)
-                    return Inbound(self.waits_on, sample.payload.to_bytes(), time.time_ns(), time.monotonic_ns())
-                if no_wait or (deadline is not None and time.monotonic() >= deadline):
-                    return None
+                    return self._inbound(sample)
+                now = time.monotonic()
+                if deadline is not None and now >= deadline - 1e-6:
+                    return self.inbox.get(0)
         finally:
-            waker.armed = False
+            waker.disarm()
+
+    def _inbound(self, sample) -> Inbound:
+        return Inbound(self.waits_on, sample.payload.to_bytes(), time.time_ns(), time.monotonic_ns())
 
     def drain(self, limit: int) -> list[tuple[str, bytes, int]]:
         """What waits in the batched subscriptions, at most `limit` samples, without waiting:

@@ -78,7 +78,14 @@ def stamped(message: Message, seq: int, stamp_ns: int) -> Message:
 
 class Outlet:
     """Publishes messages on their topics (`TOPICS`) through `put(topic, payload)`, setting
-    `seq` per topic and `stamp_ns` to the wall clock (time.time_ns) as each leaves."""
+    `seq` per topic and `stamp_ns` to the wall clock (time.time_ns) as each leaves.
+
+    Encoded without the codec's decode-back check (``encode(check=False)``): what a node
+    publishes is its own step's output, built from values the step holds to their ranges (a
+    controller's levels are finite and clipped, the stimulator core enforces its limits), and
+    every receiver decodes strictly, so the check would be made twice. A value out of range
+    still never reaches a muscle: the stimulator refuses the activation and answers with zero.
+    """
 
     def __init__(self, put):
         self._put = put
@@ -88,7 +95,7 @@ class Outlet:
         """Publish `message` (its own seq and stamp_ns are ignored); returns the payload sent."""
         topic = TOPICS[type(message)]
         seq = self.seq.get(topic, 0)
-        payload = encode(stamped(message, seq, time.time_ns()))
+        payload = encode(stamped(message, seq, time.time_ns()), check=False)
         self._put(topic, payload)
         self.seq[topic] = seq + 1
         return payload

@@ -32,7 +32,7 @@ from fesloop.nodes.steps import PlantStep
 
 __all__ = ["run_plant", "PlantNode"]
 
-SPIN_S = 0.0004  # the last 0.4 ms before a realtime deadline is spun, not slept (sleep overshoots)
+SPIN_NS = 200_000  # the last 0.2 ms before a realtime deadline is spun, not slept (sleep overshoots)
 
 
 class PlantNode(LoopNode):
@@ -126,7 +126,7 @@ class PlantNode(LoopNode):
             self.publish_state(self.step.update(None))  # the levels held are the answer's
             return True
         target_ns = self.start_ns + (tick + 1) * self.period_ns_target
-        self._wait_until(target_ns)
+        self._wait_until(target_ns, answer=tick)
         if tick not in self.answered:
             self.late += 1
         state = self.step.update(None)
@@ -138,27 +138,34 @@ class PlantNode(LoopNode):
         self.elapsed_s = time.perf_counter() - self.started
         if not self.lockstep:
             # answers to the last ticks may still be on their way: give them one period to count
-            self._wait_until(time.monotonic_ns() + 2 * self.period_ns_target)
+            self._wait_until(time.monotonic_ns() + 2 * self.period_ns_target, answer=self.ticks_published - 1)
             self.missed = sum(1 for tick in range(self.ticks_published - 1) if tick not in self.answered)
 
     def summary(self) -> str:
         return (f"plant: {self.ticks_published} ticks in {self.elapsed_s:.3f} s from unix {self.started_unix:.3f}, "
                 f"late {self.late}, missed {self.missed}, rejected {self.rejected}")
 
-    def _wait_until(self, target_ns: int) -> None:
-        while True:
-            remaining = (target_ns - time.monotonic_ns()) / 1e9
-            if remaining > SPIN_S:
-                inbound = self.bus.receive(remaining - SPIN_S)
-            else:
-                inbound = self.bus.receive(0)
+    def _wait_until(self, target_ns: int, answer: int | None = None) -> None:
+        """Take stimulations until `target_ns` (monotonic ns): waiting in Zenoh for the answer
+        to tick `answer` (None: none), then, answered, asleep (no wake-up of ours to publish:
+        see fesloop.nodes.waker), and the last SPIN_NS spun, not slept (sleep overshoots)."""
+        spin_from_ns = target_ns - SPIN_NS
+        while answer is None or answer not in self.answered:
+            remaining_s = (spin_from_ns - time.monotonic_ns()) / 1e9
+            if remaining_s <= 0:
+                break
+            inbound = self.bus.receive(remaining_s)
             if inbound is not None:
                 self.take(inbound)
-                continue
-            if remaining <= 0:
+        remaining_s = (spin_from_ns - time.monotonic_ns()) / 1e9
+        if remaining_s > 0:
+            time.sleep(remaining_s)  # what comes meanwhile is taken below, before the deadline
+        while True:
+            inbound = self.bus.receive(0)
+            if inbound is not None:
+                self.take(inbound)
+            elif time.monotonic_ns() >= target_ns:
                 return
-            if remaining <= SPIN_S:
-                time.sleep(0)  # spin, but let the Zenoh callback threads take the GIL
 
 
 def run_plant(config: SessionConfig) -> int:

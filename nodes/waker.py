@@ -1,15 +1,23 @@
 """Wakes a node's thread that waits straight on a Zenoh FIFO channel (`NodeBus` ``waits_on``).
 
-Zenoh's `Handler.recv()` blocks with no timeout, so a loop that waits in it would never see its
-timer, its other inputs or a stop request. The waker is a thread of ours that, every period,
-at the deadline the loop's wait asked for (`wake_at`) and whenever it is poked (something
-landed in the node's inbox), publishes a DELETE on the very key the loop waits on, with
-``allowed_destination=SESSION_LOCAL``: Zenoh delivers it only to this session's subscribers, on
-the waker's thread, into the FIFO, and `recv()` returns. The loop treats any DELETE there as
-"look at the clock and the inbox" (our publishers only ever PUT; a DELETE from elsewhere is just
-one more wake-up). No Zenoh call runs in a Zenoh callback: a callback only pokes (sets an
-event). The waker publishes only while the loop has said it is waiting (`armed`): a FIFO full
-of wake-ups (a loop busy elsewhere, start-up) would block Zenoh's receive thread.
+Zenoh's `Handler.recv()` blocks with no timeout (zenoh-python 1.x has `recv` and `try_recv`
+only), so a loop that waits in it would never see its timer, its other inputs or a stop
+request. The waker is a thread of ours that, at the time the loop's wait asked for (`arm`) and
+whenever it is poked (something landed in the node's inbox), publishes a DELETE on the very key
+the loop waits on, with ``allowed_destination=SESSION_LOCAL``: Zenoh delivers it only to this
+session's subscribers, on the waker's thread, into the FIFO, and `recv()` returns. The loop
+treats any DELETE there as "look at the clock and the inbox" (our publishers only ever PUT; a
+DELETE from elsewhere is just one more wake-up). No Zenoh call runs in a Zenoh callback: a
+callback only pokes (sets an event). The waker publishes only while the loop is waiting
+(`arm` ... `disarm`): a FIFO full of wake-ups (a loop busy elsewhere, start-up) would block
+Zenoh's receive thread.
+
+It publishes nothing when the sample the loop waits for comes first, which is the normal case
+of a tick: a wait whose time has moved on (the loop took a sample and waits again, for a later
+time) ends the thread's own wait without a publication, and the thread is woken early only
+when a wait asks for an earlier time than the one it sleeps to. Publishing at every period
+and at times a wait no longer wanted cost each node a DELETE, a Zenoh delivery and a wake-up of
+its loop several times a tick (measured: the stimulator at 1 kHz, one every 5 ms).
 """
 
 from __future__ import annotations
@@ -21,53 +29,67 @@ import zenoh
 
 __all__ = ["Waker"]
 
+_NEVER = float("inf")
+
 
 class Waker:
-    def __init__(self, session: zenoh.Session, key: str, period_s: float):
-        self.period_s = period_s
+    def __init__(self, session: zenoh.Session, key: str):
         self._publisher = session.declare_publisher(key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
         self._poked = threading.Event()
+        # _wake_at changes under the lock only: the thread clears the wait it fires for, never
+        # one the loop armed in the meantime (that one would then never be woken)
+        self._lock = threading.Lock()
         self._wanted = False  # a poke: wake the loop now
-        self._deadline: float | None = None  # monotonic s: wake the loop then too
-        self._next_wake = 0.0  # when the thread's current wait ends (monotonic s)
+        self._wake_at = _NEVER  # monotonic s: when the loop's current wait wants waking (_NEVER: not waiting)
+        self._sleeps_to = _NEVER  # when the thread's current wait ends (monotonic s; 0 while it is awake)
         self._closed = False
-        self.armed = False  # set by the loop before it looks at its inbox and waits, cleared after
         self._thread = threading.Thread(target=self._run, name=f"waker {key}", daemon=True)
         self._thread.start()
+
+    @property
+    def armed(self) -> bool:
+        return self._wake_at != _NEVER
+
+    def arm(self, wake_at_s: float) -> None:
+        """The loop is about to wait: wake it at `wake_at_s` (monotonic s) unless a sample comes
+        first. Call before looking at the inbox, so that a poke after that look wakes the wait."""
+        with self._lock:
+            self._wake_at = wake_at_s
+            earlier = wake_at_s < self._sleeps_to
+        if earlier:
+            self._poked.set()  # the thread sleeps to a later time: reschedule it
+
+    def disarm(self) -> None:
+        """The loop's wait is over (it has a sample, or its time came)."""
+        with self._lock:
+            self._wake_at = _NEVER
 
     def poke(self) -> None:
         """Wake the loop now (any thread; no Zenoh call)."""
         self._wanted = True
         self._poked.set()
 
-    def wake_at(self, deadline_s: float | None) -> None:
-        """Wake the loop at `deadline_s` (monotonic s; None: at the period only). The thread is
-        woken to reschedule only when that comes before the end of its current wait."""
-        self._deadline = deadline_s
-        if deadline_s is not None and deadline_s < self._next_wake:
-            self._poked.set()
-
     def _run(self) -> None:
+        poked, publisher, lock = self._poked, self._publisher, self._lock
         while True:
-            now = time.monotonic()
-            deadline = self._deadline
-            timeout = self.period_s if deadline is None else min(self.period_s, max(0.0, deadline - now))
-            self._next_wake = now + timeout
-            if self._deadline is not deadline and self._deadline is not None and self._deadline < self._next_wake:
-                continue  # `wake_at` asked for an earlier one while we computed this
-            self._poked.wait(timeout)
-            self._poked.clear()
+            with lock:
+                wake_at = self._sleeps_to = self._wake_at
+            poked.wait(None if wake_at == _NEVER else max(0.0, wake_at - time.monotonic()))
+            with lock:
+                self._sleeps_to = 0.0  # awake: an `arm` from now on is seen at the top, unpoked
+            poked.clear()
             if self._closed:
                 return
-            now = time.monotonic()
-            due = self._wanted or now >= self._next_wake - 1e-6
-            if deadline is not None and now >= deadline:
-                self._deadline = None if self._deadline == deadline else self._deadline
-            if not due:
-                continue  # woken to reschedule for an earlier deadline
-            self._wanted = False
-            if self.armed:
-                self._publisher.delete()
+            fire = False
+            with lock:
+                if self._wanted:
+                    self._wanted = False
+                    fire = self._wake_at != _NEVER
+                elif self._wake_at != _NEVER and time.monotonic() >= self._wake_at - 1e-6:
+                    self._wake_at = _NEVER  # once per wait: the loop arms again if it waits on
+                    fire = True
+            if fire:
+                publisher.delete()
 
     def close(self) -> None:
         """Stop the thread (call from the loop's thread, not while it waits) and undeclare."""

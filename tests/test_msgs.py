@@ -661,3 +661,32 @@ def test_encode_decode_is_fast_enough():
             M.decode(M.JointState, M.encode(msg))
         best = min(best, (time.process_time() - t0) / n)
     assert best < 20e-6, f"{best * 1e6:.1f} us CPU per encode + decode"
+
+
+def test_unchecked_encode_writes_the_checked_bytes_of_what_the_steps_build(tmp_path):
+    """The nodes publish with check=False (validated once, on receipt): for every message the
+    three steps build in a session, the bytes are those of the checked encode, so recordings do
+    not change; and what the unchecked encode lets out that breaks the definition is refused by
+    the receiver's strict decode (a NaN goes out as null)."""
+    from fesloop.nodes.config import load_session
+    from fesloop.nodes.steps import ControllerStep, PlantStep, StimulatorStep
+    from session_configs import write_config
+
+    config = load_session(write_config(tmp_path, duration_s=1.0))
+    plant, controller, stimulator = PlantStep(config), ControllerStep(config), StimulatorStep(config)
+    stimulator.activate()
+    state, compared = plant.start(), 0
+    for tick in range(100):
+        activation, reference = controller.update(state)
+        stimulation, status = stimulator.update(activation, tick * config.period_s)
+        for msg in (state, activation, reference, stimulation, status, stimulator.status(force=True)):
+            if msg is not None:
+                assert M.encode(msg, check=False) == M.encode(msg)
+                compared += 1
+        state = plant.update(stimulation)
+    assert compared >= 500
+    for bad in (_replace(SAMPLES[0], "hip.angle", math.nan), _replace(SAMPLES[2], "knee_extensor", 1.5)):
+        with pytest.raises(M.DecodeError):
+            M.decode(type(bad), M.encode(bad, check=False))
+    with pytest.raises(M.EncodeError):  # no JSON at all still refuses at once
+        M.encode(_replace(SAMPLES[0], "hip.angle", object()), check=False)
