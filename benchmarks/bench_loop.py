@@ -80,12 +80,14 @@ PAYLOAD = b"x" * 200  # about a joint state's size
 WARM_UP = 200
 
 
-def bare_ring(hops: int, realtime_priority: int, count: int) -> dict:
+def bare_ring(hops: int, realtime_priority: int, count: int, period_s: float = 0.0) -> dict:
     """The floor: `hops` processes in a ring on loopback (this one and hops - 1 relays), each
     blocked in a Zenoh FIFO channel in its main thread and publishing express to the next, as
     the loop's nodes at their leanest: no decode, no work, no callback thread. Two hops is a
-    ping-pong. Returns the round trips' p50/p99/max (us), round trips per second and the CPU per
-    round trip of all the processes (us)."""
+    ping-pong. Round trips follow each other at once, or start every `period_s` (paced, as a
+    realtime session's ticks: every process idle in between). Returns the round trips'
+    p50/p99/max (us), round trips per second and the CPU per round trip of all the processes
+    (us)."""
     import numpy as np
     import zenoh
 
@@ -118,7 +120,11 @@ def bare_ring(hops: int, realtime_priority: int, count: int) -> dict:
             rtts = []
             cpu_start = time.process_time() + sum(process_cpu_s(r.pid) for r in relays)
             started = time.perf_counter_ns()
+            next_start = time.monotonic()
             for _ in range(count):
+                if period_s:
+                    next_start += period_s
+                    time.sleep(max(0.0, next_start - time.monotonic()))
                 sent = time.perf_counter_ns()
                 pub.put(PAYLOAD)
                 back.recv()

@@ -10,6 +10,7 @@ on either side: start-up (imports, numba, Zenoh) and shutdown are left out.
     with NodeCpu(root_pid) as cpu:
         ... run the session ...
     cpu.per_tick_us(start_unix_s, end_unix_s, ticks)  -> {"plant": 290.1, ...}
+    cpu.rss_bytes(unix_s)  -> {"plant": 61_000_000, ...}   (resident memory, sampled every RSS_S)
 """
 
 from __future__ import annotations
@@ -18,9 +19,11 @@ import os
 import threading
 import time
 
-__all__ = ["NodeCpu", "process_cpu_s", "SAMPLE_S"]
+__all__ = ["NodeCpu", "process_cpu_s", "process_rss_bytes", "SAMPLE_S", "RSS_S"]
 
 SAMPLE_S = 0.02
+RSS_S = 1.0
+_PAGE = os.sysconf("SC_PAGE_SIZE")
 _TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 
 
@@ -29,6 +32,12 @@ def process_cpu_s(pid: int) -> float:
     with open(f"/proc/{pid}/stat", "rb") as stat:
         fields = stat.read().rsplit(b")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / _TICKS_PER_S
+
+
+def process_rss_bytes(pid: int) -> int:
+    """Resident memory of process `pid`, bytes (OSError once it is gone)."""
+    with open(f"/proc/{pid}/statm", "rb") as statm:
+        return int(statm.read().split()[1]) * _PAGE
 
 
 def _parent(pid: int) -> int:
@@ -51,6 +60,7 @@ class NodeCpu:
     def __init__(self, root_pid: int):
         self.root_pid = root_pid
         self.samples: list[tuple[float, dict[str, float]]] = []  # (unix time, {node: CPU s})
+        self.memory: list[tuple[float, dict[str, int]]] = []  # (unix time, {node: RSS bytes}), every RSS_S
         self._pids: dict[int, str] = {}
         self._done = threading.Event()
         self._thread = threading.Thread(target=self._run, name="node-cpu", daemon=True)
@@ -86,7 +96,7 @@ class NodeCpu:
                 self._pids[pid] = name
 
     def _run(self) -> None:
-        next_discovery = 0.0
+        next_discovery = next_rss = 0.0
         while not self._done.is_set():
             now = time.monotonic()
             if now >= next_discovery and len(self._pids) < 4:  # the nodes start one after another
@@ -99,7 +109,27 @@ class NodeCpu:
                 except OSError:  # exited (its last sample stays the last word)
                     pass
             self.samples.append((time.time(), row))
+            if now >= next_rss:
+                next_rss = now + RSS_S
+                memory = {}
+                for pid, name in self._pids.items():
+                    try:
+                        memory[name] = process_rss_bytes(pid)
+                    except OSError:
+                        pass
+                self.memory.append((time.time(), memory))
             self._done.wait(SAMPLE_S)
+
+    def rss_bytes(self, unix_s: float, after: bool = True) -> dict[str, int]:
+        """Each node's resident memory in the first sample at or after `unix_s` (after=False:
+        the last at or before it)."""
+        rows = self.memory if after else reversed(self.memory)
+        found: dict[str, int] = {}
+        for stamp, row in rows:
+            if (stamp >= unix_s) if after else (stamp <= unix_s):
+                for name, value in row.items():
+                    found.setdefault(name, value)
+        return found
 
     def cpu_at(self, name: str, unix_s: float) -> float:
         """CPU s that node `name` had used at `unix_s`, interpolated between two samples."""

@@ -19,6 +19,7 @@ latency percentiles (us), measured on this node's monotonic clock.
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -166,6 +167,8 @@ class PlantNode(LoopNode):
                 self.take(inbound)
             elif time.monotonic_ns() >= target_ns:
                 return
+            else:  # under SCHED_FIFO, a spin that never yields keeps Zenoh's own threads off this CPU
+                os.sched_yield()
 
 
 def run_plant(config: SessionConfig) -> int:
