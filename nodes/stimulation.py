@@ -304,6 +304,14 @@ class StimulatorCore:
     def status(self) -> CoreStatus:
         return CoreStatus(self._state, self.faults, dict(self.counters))
 
+    @property
+    def watchdog_due_s(self) -> float | None:
+        """When (on `tick`'s clock, s) the watchdog trips if no valid activation comes first;
+        None while it cannot trip (not stimulating). Lets a loop sleep until then."""
+        if self._state != "stimulating" or self._last_valid_s is None:
+            return None
+        return self._last_valid_s + self.config.watchdog_ms * 1e-3
+
     # --- the loop -------------------------------------------------------------------------
     def apply(self, activation_levels, now_s: float) -> CoreOutput:
         """Deliver `activation_levels` (4 levels in [0, 1], MUSCLES order) at time `now_s` (s)."""

@@ -66,6 +66,12 @@ class StimulatorNode(LoopNode):
         super().__init__(config, stop, realtime_priority)
         self.session_clock = config.mode == "lockstep"
         self.timer_s = self.wake_period_s = min(config.period_s, 0.005)
+        # realtime with the sim backend, nothing to poll: the loop sleeps until the watchdog or
+        # the status is due (a wake-up 5 ms after every activation cost a Zenoh publication and
+        # a pass of the loop a tick at 100 Hz), waking at least every 0.1 s for signals
+        self.sleeps_to_due = not self.session_clock and config.stimulator_config.backend == "sim"
+        if self.sleeps_to_due:
+            self.wake_period_s = 0.1
         self.period_s = config.period_s
         self.session_tick = 0  # lockstep: the newest tick known, from activations or joint states
         # lockstep: wall time without an activation that moved the clock after which the clock is
@@ -139,6 +145,17 @@ class StimulatorNode(LoopNode):
             status = self.step.status(force=True)
         self.send(stimulation, status)
 
+    def _timeout_s(self) -> float:
+        """How long this pass of the loop may wait for a command before the timer's work."""
+        if not self.sleeps_to_due:
+            return self.timer_s
+        now = time.monotonic()  # the watchdog's clock in realtime
+        due = self._last_status_s + STATUS_PERIOD_S
+        watchdog = self.step.core.watchdog_due_s
+        if watchdog is not None:
+            due = min(due, watchdog)
+        return max(0.0, due - now)
+
     def send(self, stimulation, status=None) -> None:
         if stimulation is not None:
             stimulation, status = self._deliver(stimulation, status)
@@ -189,7 +206,7 @@ class StimulatorNode(LoopNode):
 
     def update(self) -> bool:
         bus = self.bus
-        inbound = bus.receive(self.timer_s)
+        inbound = bus.receive(self._timeout_s())
         if self.session_clock:
             if self.needs_joint_states():
                 bus.consult("joint_state")
