@@ -264,6 +264,12 @@ def main() -> int:
     floors: list = []
     pong = bare_ring(2, priority, 3000)
     print(ring_line("floor, bare 2-process ping-pong", pong))
+    # what a 100 Hz tick's three hops cost when every process sleeps between ticks, as in a
+    # realtime session: waking Zenoh's threads and ours from idle, which the back-to-back floor
+    # never does (not the floor: what bounds the latency, side by side)
+    paced = bare_ring(3, priority, 500 if args.quick else 2000, period_s=0.01) if args.only != "lockstep" else None
+    if paced is not None:
+        print(ring_line("bare 3-process ring paced at 100 Hz (a realtime tick's hops, from idle)", paced))
     with tempfile.TemporaryDirectory(prefix="bench-loop-") as tmp:
         directory = Path(tmp)
         for rate in (100, 500, 1000) if args.only != "lockstep" else ():
@@ -280,7 +286,9 @@ def main() -> int:
             print(f"  {cpu_line(realtime_cpu(cpu, result), pong['cpu_us'] * 1.5, 'the ping-pong x 1.5 (3 hops)')}")
             if rate == 100:
                 floors.append(("100 Hz latency p99 / ping-pong p99", latency["p99"] / pong["p99_us"], "<=", 2.0,
-                               f"{latency['p99']} us / {pong['p99_us']:.0f} us"))
+                               f"{latency['p99']} us / {pong['p99_us']:.0f} us; / the paced 3-ring's p99 "
+                               f"{paced['p99_us']:.0f} us: {latency['p99'] / paced['p99_us']:.2f}x, p50 "
+                               f"{latency['p50']} / {paced['p50_us']:.0f} us: {latency['p50'] / paced['p50_us']:.2f}x"))
             elif rate == 500:
                 floors.append(("500 Hz late ticks", result["late"], "<=", 0, f"of {result['ticks']}"))
             else:

@@ -11,9 +11,12 @@ ways, chosen when the node is built:
   activation and the plant's stim) waits in a Zenoh (Rust) FIFO channel and the node's own
   thread blocks in it directly (`receive` too): no Python callback thread between Zenoh and the
   loop. A callback subscriber costs a thread hand-off per sample: measured, its thread took
-  30-35 us of CPU a tick in each node, and the hop is on the loop's critical path. A `Waker`
-  wakes the wait at its deadline, every ``wake_period_s`` and whenever the inbox (the other
-  topics, queries) gets something, so timers, other inputs and stop requests are seen.
+  30-35 us of CPU a tick in each node, and the hop is on the loop's critical path. Zenoh's
+  channels have no receive with a timeout (zenoh-python 1.x: `recv` blocks, `try_recv` does not
+  wait), so a `Waker` wakes the wait at its deadline, after ``wake_period_s`` of waiting (signal
+  handlers then run) and whenever the inbox (the other topics, queries) gets something, so
+  timers, other inputs and stop requests are seen; it publishes nothing when the sample comes
+  first (see `fesloop.nodes.waker`).
   Measured (lockstep with the recorder, 6000 ticks, three interleaved runs a side, load 4-5;
   together with the stimulator core's float fast path): CPU per tick of the four nodes 1871 ->
   1793 us (median), 1801 -> 1642 us (minimum), ticks/s 600 -> 639 (median);

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import time
+from array import array
 
 import numpy as np
 
@@ -52,10 +53,12 @@ class PlantNode(LoopNode):
         self.missed = 0
         self.rejected = 0
         self.answered: set[int] = set()
-        self.sent_ns: list[int] = []  # monotonic publish time of each tick
-        self.latencies_ns: list[int] = []
-        self.period_ns: list[int] = []
-        self.deviation_ns: list[int] = []
+        # per tick, for the whole session's percentiles: int64 arrays, 8 bytes an entry (a list
+        # of ints held 40, the plant's memory grew 3 MB a minute at 100 Hz; bench_soak.py)
+        self.sent_ns = array("q")  # monotonic publish time of each tick
+        self.latencies_ns = array("q")
+        self.period_ns = array("q")
+        self.deviation_ns = array("q")
         self._interval_start = (0, 0, 0)  # where this interval's latencies, deviations and periods begin
         self.period_ns_target = int(round(1e9 / config.rate_hz))
 
