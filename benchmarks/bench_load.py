@@ -23,9 +23,7 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_loop import load, realtime_cpu, session  # noqa: E402 - the benchmarks folder is no package
-from fesloop.nodes.config import DEFAULT_REALTIME_PRIORITY  # noqa: E402
-from fesloop.nodes.scheduling import describe, realtime_permitted  # noqa: E402
+from bench_loop import add_priority_argument, granted_priority, load, realtime_cpu, session  # noqa: E402
 
 BURNERS = 2  # the machine's two cores
 BURN = "import time, sys\nend = time.monotonic() + float(sys.argv[1])\nwhile time.monotonic() < end:\n    pass\n"
@@ -72,12 +70,10 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=30.0, help="length of each session, s")
     parser.add_argument("--rate", type=float, default=100.0, help="the sessions' rate, Hz")
     parser.add_argument("--pairs", type=int, default=1, help="quiet/loaded pairs, alternating")
-    parser.add_argument("--realtime-priority", type=int, default=DEFAULT_REALTIME_PRIORITY,
-                        help="SCHED_FIFO priority of the nodes (0: the normal scheduler)")
+    add_priority_argument(parser, "the nodes")
     args = parser.parse_args()
-    priority = args.realtime_priority if realtime_permitted(args.realtime_priority) else 0
-    refused = f" (SCHED_FIFO {args.realtime_priority} not permitted)" if args.realtime_priority and not priority else ""
-    print(f"scheduling of the nodes: {describe(priority)}{refused}; burners: {BURNERS} busy loops at nice "
+    priority, scheduling = granted_priority(args)
+    print(f"scheduling of the nodes: {scheduling}; burners: {BURNERS} busy loops at nice "
           f"{os.getpriority(os.PRIO_PROCESS, 0)}, normal scheduler")
     quiet_runs, loaded_runs = [], []
     with tempfile.TemporaryDirectory(prefix="bench-load-") as tmp:

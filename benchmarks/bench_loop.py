@@ -240,19 +240,29 @@ def print_floors(floors: list) -> None:
               f"{'  [' + detail + ']' if detail else ''}")
 
 
+def add_priority_argument(parser: argparse.ArgumentParser, whose: str) -> None:
+    parser.add_argument("--realtime-priority", type=int, default=DEFAULT_REALTIME_PRIORITY,
+                        help=f"SCHED_FIFO priority of {whose}; 0: the normal scheduler (default: the session "
+                             "default)")
+
+
+def granted_priority(args: argparse.Namespace) -> tuple[int, str]:
+    """The SCHED_FIFO priority this process may give (0: none) and what that means, for people."""
+    priority = args.realtime_priority if realtime_permitted(args.realtime_priority) else 0
+    refused = f" (SCHED_FIFO {args.realtime_priority} not permitted)" if args.realtime_priority and not priority else ""
+    return priority, f"{describe(priority)}{refused}"
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0, help="length of each realtime session, s")
     parser.add_argument("--quick", action="store_true", help="10 s sessions (a smoke run, not the figures)")
     parser.add_argument("--only", choices=("realtime", "lockstep"), help="after the floor, run only these sessions")
-    parser.add_argument("--realtime-priority", type=int, default=DEFAULT_REALTIME_PRIORITY,
-                        help="SCHED_FIFO priority of the floor's processes and the loop's nodes; 0: the normal "
-                             "scheduler (default: the session default)")
+    add_priority_argument(parser, "the floor's processes and the loop's nodes")
     args = parser.parse_args()
     seconds = 10.0 if args.quick else args.seconds
-    priority = args.realtime_priority if realtime_permitted(args.realtime_priority) else 0
-    refused = f" (SCHED_FIFO {args.realtime_priority} not permitted)" if args.realtime_priority and not priority else ""
-    print(f"scheduling of the floor and the loop: {describe(priority)}{refused}")
+    priority, scheduling = granted_priority(args)
+    print(f"scheduling of the floor and the loop: {scheduling}")
 
     ring_count = 3000 if args.quick else 12000
 

@@ -26,9 +26,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_loop import load, session  # noqa: E402 - the benchmarks folder is no package
-from fesloop.nodes.config import DEFAULT_REALTIME_PRIORITY  # noqa: E402
-from fesloop.nodes.scheduling import describe, realtime_permitted  # noqa: E402
+from bench_loop import add_priority_argument, granted_priority, load, session  # noqa: E402
 
 SETTLE_S = 5.0  # memory "at start": this far into the loop (imports and first allocations done)
 WINDOW_S = 60.0  # CPU per tick over the first and the last this long
@@ -46,12 +44,11 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0, help="length of the session (default 10)")
     parser.add_argument("--rate", type=float, default=100.0, help="the session's rate, Hz")
-    parser.add_argument("--realtime-priority", type=int, default=DEFAULT_REALTIME_PRIORITY,
-                        help="SCHED_FIFO priority of the nodes (0: the normal scheduler)")
+    add_priority_argument(parser, "the nodes")
     args = parser.parse_args()
-    priority = args.realtime_priority if realtime_permitted(args.realtime_priority) else 0
+    priority, scheduling = granted_priority(args)
     seconds = args.minutes * 60
-    print(f"soak: realtime {args.rate:g} Hz for {args.minutes:g} min, recorder on; scheduling {describe(priority)}; "
+    print(f"soak: realtime {args.rate:g} Hz for {args.minutes:g} min, recorder on; scheduling {scheduling}; "
           f"{load()}")
     from fesloop.analysis.recording import read_session
 
