@@ -52,7 +52,8 @@ class PlantNode(LoopNode):
         self.late = 0
         self.missed = 0
         self.rejected = 0
-        self.answered: set[int] = set()
+        self.answered = bytearray()  # per tick published: 1 once its answer came (a set took ~70 bytes a tick)
+        self.answered_count = 0
         # per tick, for the whole session's percentiles: int64 arrays, 8 bytes an entry (a list
         # of ints held 40, the plant's memory grew 3 MB a minute at 100 Hz; bench_soak.py)
         self.sent_ns = array("q")  # monotonic publish time of each tick
@@ -69,6 +70,7 @@ class PlantNode(LoopNode):
         if self.sent_ns:
             self.period_ns.append(now - self.sent_ns[-1])
         self.sent_ns.append(now)
+        self.answered.append(0)
         self.ticks_published += 1
 
     def take(self, inbound) -> Stimulation | None:
@@ -80,14 +82,15 @@ class PlantNode(LoopNode):
         except DecodeError:
             self.rejected += 1
             return None
-        if 0 <= stim.tick < len(self.sent_ns) and stim.tick not in self.answered:
-            self.answered.add(stim.tick)
+        if 0 <= stim.tick < len(self.sent_ns) and not self.answered[stim.tick]:
+            self.answered[stim.tick] = 1
+            self.answered_count += 1
             self.latencies_ns.append(inbound.receive_monotonic_ns - self.sent_ns[stim.tick])
         self.step.hold(stim)
         return stim
 
     def diagnostics(self, final: bool = False) -> Diagnostics:
-        counters = {"ticks": self.ticks_published, "answered": len(self.answered), "final": int(final),
+        counters = {"ticks": self.ticks_published, "answered": self.answered_count, "final": int(final),
                     "realtime_priority": self.realtime_priority}
         # the 1 Hz messages describe the last interval, the final one the whole session: over the
         # whole session so far, the percentiles cost 9 ms a second after a minute at 500 Hz
@@ -121,7 +124,7 @@ class PlantNode(LoopNode):
             return False
         if self.lockstep:
             deadline = time.monotonic() + self.config.plant.stim_timeout_ms / 1e3
-            while tick not in self.answered:
+            while not self.answered[tick]:
                 inbound = self.bus.receive(deadline - time.monotonic())
                 if inbound is None:
                     self.missed += 1
@@ -131,7 +134,7 @@ class PlantNode(LoopNode):
             return True
         target_ns = self.start_ns + (tick + 1) * self.period_ns_target
         self._wait_until(target_ns, answer=tick)
-        if tick not in self.answered:
+        if not self.answered[tick]:
             self.late += 1
         state = self.step.update(None)
         self.deviation_ns.append(time.monotonic_ns() - target_ns)
@@ -142,8 +145,9 @@ class PlantNode(LoopNode):
         self.elapsed_s = time.perf_counter() - self.started
         if not self.lockstep:
             # answers to the last ticks may still be on their way: give them one period to count
-            self._wait_until(time.monotonic_ns() + 2 * self.period_ns_target, answer=self.ticks_published - 1)
-            self.missed = sum(1 for tick in range(self.ticks_published - 1) if tick not in self.answered)
+            self._wait_until(time.monotonic_ns() + 2 * self.period_ns_target,
+                             answer=self.ticks_published - 1 if self.ticks_published else None)
+            self.missed = self.answered[:self.ticks_published - 1].count(0)
 
     def summary(self) -> str:
         return (f"plant: {self.ticks_published} ticks in {self.elapsed_s:.3f} s from unix {self.started_unix:.3f}, "
@@ -154,7 +158,7 @@ class PlantNode(LoopNode):
         to tick `answer` (None: none), then, answered, asleep (no wake-up of ours to publish:
         see fesloop.nodes.waker), and the last SPIN_NS spun, not slept (sleep overshoots)."""
         spin_from_ns = target_ns - SPIN_NS
-        while answer is None or answer not in self.answered:
+        while answer is None or not self.answered[answer]:
             remaining_s = (spin_from_ns - time.monotonic_ns()) / 1e9
             if remaining_s <= 0:
                 break

@@ -17,6 +17,7 @@ import ctypes
 import os
 import signal
 import subprocess
+import threading
 import time
 
 import pytest
@@ -108,3 +109,52 @@ def test_a_wait_on_the_answered_topic_ends_at_its_timeout_not_at_the_next_wake_p
             waited = time.monotonic() - started
             assert timeout_s <= waited < timeout_s + 1.0, (timeout_s, waited)
         assert bus.receive(0) is None
+
+
+def test_the_waker_publishes_only_for_a_wait_whose_time_came_unanswered():
+    # A sample that comes before a wait's deadline needs no wake-up: the loop's waits every tick
+    # cost a Zenoh publication each when the waker published at every deadline (issue 16).
+    import zenoh
+
+    from fesloop.nodes.bus import NodeBus, ZenohSettings, free_port
+
+    port = free_port()
+    settings = ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",), gossip=False)
+    with NodeBus("waiter", settings, namespace="waits", waits_on="answer", wake_period_s=0.05) as bus:
+        # the waker's DELETEs go to this session's subscribers only: count them on a second one
+        wake_ups = bus.session.declare_subscriber("waits/answer", zenoh.handlers.FifoChannel(4096))
+        sender = ZenohSettings(listen=(), connect=(f"tcp/127.0.0.1:{port}",), gossip=False)
+        with NodeBus("sender", sender, namespace="waits", publishes=("answer",)) as peer:
+            deadline = time.monotonic() + 10
+            while bus.receive(0) is None and time.monotonic() < deadline:  # until the route is up
+                peer.put("answer", b"hello")
+                time.sleep(0.01)
+            while bus.receive(0.05) is not None:
+                pass
+            while wake_ups.try_recv() is not None:
+                pass
+            # a sample every 2 ms for 0.2 s, each waited for with a wait of 0.05 s: every wait is
+            # answered, and the deadlines of earlier waits pass while later ones wait
+            sending = threading.Thread(target=lambda: [(peer.put("answer", b"%d" % i), time.sleep(0.002))
+                                                       for i in range(100)])
+            sending.start()
+            received, give_up = 0, time.monotonic() + 10
+            while received < 100 and time.monotonic() < give_up:
+                received += bus.receive(0.05) is not None  # None: a gap of 0.05 s (a loaded machine)
+            sending.join()
+            assert received == 100
+            time.sleep(0.1)  # the waits' last deadlines pass with nobody waiting
+            samples = []
+            while (sample := wake_ups.try_recv()) is not None:
+                samples.append(sample.kind)
+            deletes = sum(1 for kind in samples if kind == zenoh.SampleKind.DELETE)
+            assert deletes <= 2, samples  # a wait or two may be slow on a loaded machine, not dozens
+            started = time.monotonic()
+            assert bus.receive(0.03) is None  # unanswered: woken at its deadline, once
+            assert 0.03 <= time.monotonic() - started < 1.0
+            time.sleep(0.05)
+            kinds = []
+            while (sample := wake_ups.try_recv()) is not None:
+                kinds.append(sample.kind)
+            assert kinds.count(zenoh.SampleKind.DELETE) == 1, kinds
+        wake_ups.undeclare()
