@@ -11,10 +11,12 @@ sessions' default, 50), else the normal scheduler with the short slice the nodes
    channel in its main thread, relaying 200 B express, scheduled as the nodes are): a
    2-process ping-pong (the two-hop round trip) and a 3-process ring (a tick's three hops,
    plant -> controller -> stimulator -> plant, with no work), the ring measured just before
-   and just after the lockstep session it is compared with.
+   and just after the lockstep session it is compared with; and the 3-process ring paced at
+   100 Hz (every process idle between round trips, as in a realtime session: not one of the
+   issue's floors, but what the 100 Hz latency is made of).
 2. Realtime at 100, 500 and 1000 Hz for --seconds with the recorder on (`fesloop run`): tick
    period deviation p99, late stimulations (count and share of ticks), state-to-stimulation
-   latency p50/p99 and its ratio to the ping-pong's p99.
+   latency p50/p99 and its ratio to the ping-pong's p99, and each node's CPU per tick.
 3. Lockstep: closed-loop ticks per second without the recorder (from the plant's own loop
    time) against the ring's round trips per second, and with the recorder (from the
    recording's receive times); and the CPU time per tick of each node process (all its
@@ -22,18 +24,23 @@ sessions' default, 50), else the normal scheduler with the short slice the nodes
    a round trip (all three processes). On a shared machine the CPU per tick is the figure to
    compare; ticks/s follows the load, hence the ratios to floors measured in the same run.
 Prints every figure with its ratio to the floor measured in the same run, and the machine's
-load average when it was measured (the machine may be shared).
+load average when it was measured (the machine may be shared); the last lines are issue 16's
+floors, each figure against its floor, MET or NOT MET.
 
-Measured here (2 shared cores, SCHED_FIFO 50, load 6.5-7.8 from other work: read the ratios,
-not the absolute figures), msgspec messages, one run: lockstep without the recorder 1663
-ticks/s = 0.44x the ring's 3824 round trips/s (0.40x with the old codec, in a run at load 13);
-realtime 60 s with the recorder: 100 Hz 4 late of 6001, latency p99 1411 us = 5.7x the
-ping-pong's p99 of 250 us; 500 Hz 95 late of 30001 (0.32 %; 39 in another run); 1 kHz 15 %
-late (4.9 % in another run), period deviation p99 194 us. What bounds
-them is the steps' own work on the critical path, which the bare ring does not do: one tick's
-plant step (the leg's integration) about 35 us, the controller's about 45 us and the
-stimulator's about 20 us in-process, plus decode and encode at each hop and the thread hand-offs
-in each node around Zenoh's own (CPU per tick of the three nodes 815 us against the ring's 412).
+Measured here (2 shared cores, SCHED_FIFO 50, load 11-14 with other engineers' SCHED_FIFO
+sessions running: a FIFO-50 probe that only sleeps 1 ms overslept by up to 109 ms meanwhile, so
+the late ticks and the maxima are the machine's; read the ratios and the CPU), one run of
+60 s sessions: lockstep without the recorder 1687 ticks/s = 0.50x the ring's 3387 round trips/s;
+realtime with the recorder: 100 Hz latency p50 650 us, p99 2585 us = 12.2x the ping-pong's p99
+of 211 us (against the 3-process ring paced at 100 Hz: p50 1.90x its 342 us); 500 Hz 224 late
+of 30000 (0.75 %); 1 kHz 2.75 % late, period deviation p99 206 us. CPU per tick of the three
+nodes in lockstep 712 us against the ring's 414 us (plant 242, controller 238, stimulator 232).
+What bounds them: the steps' own work on the critical path, which the bare ring does not do
+(in-process, CPU per tick: the plant's step 24 us, the controller's 26 us, the stimulator's
+18 us), the decode at each hop (2-8 us a message), and Zenoh's own cost per message, which is
+most of a node's CPU (in lockstep its rx/tx/acc threads take about 125 us a tick in each node,
+as in the relay); at 100 Hz, waking every process from idle: the paced ring's hops alone take
+about twice the back-to-back ping-pong.
 """
 
 from __future__ import annotations
