@@ -11,10 +11,12 @@ sessions' default, 50), else the normal scheduler with the short slice the nodes
    channel in its main thread, relaying 200 B express, scheduled as the nodes are): a
    2-process ping-pong (the two-hop round trip) and a 3-process ring (a tick's three hops,
    plant -> controller -> stimulator -> plant, with no work), the ring measured just before
-   and just after the lockstep session it is compared with.
+   and just after the lockstep session it is compared with; and the 3-process ring paced at
+   100 Hz (every process idle between round trips, as in a realtime session: not one of the
+   issue's floors, but what the 100 Hz latency is made of).
 2. Realtime at 100, 500 and 1000 Hz for --seconds with the recorder on (`fesloop run`): tick
    period deviation p99, late stimulations (count and share of ticks), state-to-stimulation
-   latency p50/p99 and its ratio to the ping-pong's p99.
+   latency p50/p99 and its ratio to the ping-pong's p99, and each node's CPU per tick.
 3. Lockstep: closed-loop ticks per second without the recorder (from the plant's own loop
    time) against the ring's round trips per second, and with the recorder (from the
    recording's receive times); and the CPU time per tick of each node process (all its
@@ -22,18 +24,23 @@ sessions' default, 50), else the normal scheduler with the short slice the nodes
    a round trip (all three processes). On a shared machine the CPU per tick is the figure to
    compare; ticks/s follows the load, hence the ratios to floors measured in the same run.
 Prints every figure with its ratio to the floor measured in the same run, and the machine's
-load average when it was measured (the machine may be shared).
+load average when it was measured (the machine may be shared); the last lines are issue 16's
+floors, each figure against its floor, MET or NOT MET.
 
-Measured here (2 shared cores, SCHED_FIFO 50, load 6.5-7.8 from other work: read the ratios,
-not the absolute figures), msgspec messages, one run: lockstep without the recorder 1663
-ticks/s = 0.44x the ring's 3824 round trips/s (0.40x with the old codec, in a run at load 13);
-realtime 60 s with the recorder: 100 Hz 4 late of 6001, latency p99 1411 us = 5.7x the
-ping-pong's p99 of 250 us; 500 Hz 95 late of 30001 (0.32 %; 39 in another run); 1 kHz 15 %
-late (4.9 % in another run), period deviation p99 194 us. What bounds
-them is the steps' own work on the critical path, which the bare ring does not do: one tick's
-plant step (the leg's integration) about 35 us, the controller's about 45 us and the
-stimulator's about 20 us in-process, plus decode and encode at each hop and the thread hand-offs
-in each node around Zenoh's own (CPU per tick of the three nodes 815 us against the ring's 412).
+Measured here (2 shared cores, SCHED_FIFO 50, load 11-14 with other engineers' SCHED_FIFO
+sessions running: a FIFO-50 probe that only sleeps 1 ms overslept by up to 109 ms meanwhile, so
+the late ticks and the maxima are the machine's; read the ratios and the CPU), one run of
+60 s sessions: lockstep without the recorder 1687 ticks/s = 0.50x the ring's 3387 round trips/s;
+realtime with the recorder: 100 Hz latency p50 650 us, p99 2585 us = 12.2x the ping-pong's p99
+of 211 us (against the 3-process ring paced at 100 Hz: p50 1.90x its 342 us); 500 Hz 224 late
+of 30000 (0.75 %); 1 kHz 2.75 % late, period deviation p99 206 us. CPU per tick of the three
+nodes in lockstep 712 us against the ring's 414 us (plant 242, controller 238, stimulator 232).
+What bounds them: the steps' own work on the critical path, which the bare ring does not do
+(in-process, CPU per tick: the plant's step 24 us, the controller's 26 us, the stimulator's
+18 us), the decode at each hop (2-8 us a message), and Zenoh's own cost per message, which is
+most of a node's CPU (in lockstep its rx/tx/acc threads take about 125 us a tick in each node,
+as in the relay); at 100 Hz, waking every process from idle: the paced ring's hops alone take
+about twice the back-to-back ping-pong.
 """
 
 from __future__ import annotations
@@ -80,12 +87,14 @@ PAYLOAD = b"x" * 200  # about a joint state's size
 WARM_UP = 200
 
 
-def bare_ring(hops: int, realtime_priority: int, count: int) -> dict:
+def bare_ring(hops: int, realtime_priority: int, count: int, period_s: float = 0.0) -> dict:
     """The floor: `hops` processes in a ring on loopback (this one and hops - 1 relays), each
     blocked in a Zenoh FIFO channel in its main thread and publishing express to the next, as
     the loop's nodes at their leanest: no decode, no work, no callback thread. Two hops is a
-    ping-pong. Returns the round trips' p50/p99/max (us), round trips per second and the CPU per
-    round trip of all the processes (us)."""
+    ping-pong. Round trips follow each other at once, or start every `period_s` (paced, as a
+    realtime session's ticks: every process idle in between). Returns the round trips'
+    p50/p99/max (us), round trips per second and the CPU per round trip of all the processes
+    (us)."""
     import numpy as np
     import zenoh
 
@@ -118,7 +127,11 @@ def bare_ring(hops: int, realtime_priority: int, count: int) -> dict:
             rtts = []
             cpu_start = time.process_time() + sum(process_cpu_s(r.pid) for r in relays)
             started = time.perf_counter_ns()
+            next_start = time.monotonic()
             for _ in range(count):
+                if period_s:
+                    next_start += period_s
+                    time.sleep(max(0.0, next_start - time.monotonic()))
                 sent = time.perf_counter_ns()
                 pub.put(PAYLOAD)
                 back.recv()
@@ -206,12 +219,45 @@ def session(directory: Path, name: str, mode: str, rate_hz: float, seconds: floa
     return summary, cpu
 
 
-def cpu_line(per_tick: dict, floor_us: float) -> str:
+def cpu_line(per_tick: dict, floor_us: float, floor_name: str = "the bare ring") -> str:
     if not per_tick:
         return "CPU per tick: not measured (the plant did not say when its loop started)"
     total = sum(per_tick.values())
     nodes = ", ".join(f"{name} {us:.0f}" for name, us in per_tick.items())
-    return f"CPU per tick: {nodes} = {total:.0f} us ({total / floor_us:.2f}x the bare ring's {floor_us:.0f} us)"
+    return f"CPU per tick: {nodes} = {total:.0f} us ({total / floor_us:.2f}x {floor_name}'s {floor_us:.0f} us)"
+
+
+def realtime_cpu(cpu: NodeCpu, summary: dict) -> dict:
+    """CPU us per tick of each node over a session's loop: from the first to the last joint
+    state recorded (their receive times), start-up and shutdown left out."""
+    from fesloop.analysis.recording import read_session
+
+    states = read_session(summary["recording"]).topic("joint_state")
+    if len(states) < 2:
+        return {}
+    return cpu.per_tick_us(states[0].log_time_ns / 1e9, states[-1].log_time_ns / 1e9, len(states) - 1)
+
+
+def print_floors(floors: list) -> None:
+    """Every floor of issue 16 measured in this run: figure, floor, met or not, in one block."""
+    print(f"floors ({load()}):")
+    for name, figure, relation, floor, detail in floors:
+        met = figure >= floor if relation == ">=" else figure <= floor
+        print(f"  {name}: {figure:.3g} (floor {relation} {floor:g}) {'MET' if met else 'NOT MET'}"
+              f"{'  [' + detail + ']' if detail else ''}")
+
+
+def add_priority_argument(parser: argparse.ArgumentParser, whose: str) -> None:
+    parser.add_argument("--realtime-priority", type=int, default=DEFAULT_REALTIME_PRIORITY,
+                        help=f"SCHED_FIFO priority of {whose}; 0: the normal scheduler (default: the session "
+                             "default)")
+
+
+def granted_priority(args: argparse.Namespace) -> tuple[int, str]:
+    """The SCHED_FIFO priority this process may give (0: none) and what that means, for people."""
+    priority = args.realtime_priority if realtime_permitted(args.realtime_priority) else 0
+    refused = f" (SCHED_FIFO {args.realtime_priority} not permitted)" if args.realtime_priority and not priority else ""
+    return priority, f"{describe(priority)}{refused}"
 
 
 def main() -> int:
@@ -219,14 +265,11 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=60.0, help="length of each realtime session, s")
     parser.add_argument("--quick", action="store_true", help="10 s sessions (a smoke run, not the figures)")
     parser.add_argument("--only", choices=("realtime", "lockstep"), help="after the floor, run only these sessions")
-    parser.add_argument("--realtime-priority", type=int, default=DEFAULT_REALTIME_PRIORITY,
-                        help="SCHED_FIFO priority of the floor's processes and the loop's nodes; 0: the normal "
-                             "scheduler (default: the session default)")
+    add_priority_argument(parser, "the floor's processes and the loop's nodes")
     args = parser.parse_args()
     seconds = 10.0 if args.quick else args.seconds
-    priority = args.realtime_priority if realtime_permitted(args.realtime_priority) else 0
-    refused = f" (SCHED_FIFO {args.realtime_priority} not permitted)" if args.realtime_priority and not priority else ""
-    print(f"scheduling of the floor and the loop: {describe(priority)}{refused}")
+    priority, scheduling = granted_priority(args)
+    print(f"scheduling of the floor and the loop: {scheduling}")
 
     ring_count = 3000 if args.quick else 12000
 
@@ -235,21 +278,41 @@ def main() -> int:
                 f"a round trip = {floor['rate']:.0f} round trips/s ({floor['samples']}), CPU {floor['cpu_us']:.0f} us "
                 f"a round trip (all processes); {load()}")
 
+    floors: list = []
     pong = bare_ring(2, priority, 3000)
     print(ring_line("floor, bare 2-process ping-pong", pong))
+    # what a 100 Hz tick's three hops cost when every process sleeps between ticks, as in a
+    # realtime session: waking Zenoh's threads and ours from idle, which the back-to-back floor
+    # never does (not the issue's floor: what bounds the latency, side by side)
+    paced = bare_ring(3, priority, 500 if args.quick else 2000, period_s=0.01) if args.only != "lockstep" else None
+    if paced is not None:
+        print(ring_line("bare 3-process ring paced at 100 Hz (a realtime tick's hops, from idle)", paced))
     with tempfile.TemporaryDirectory(prefix="bench-loop-") as tmp:
         directory = Path(tmp)
         for rate in (100, 500, 1000) if args.only != "lockstep" else ():
-            result, _ = session(directory, f"realtime{rate}", "realtime", rate, seconds, priority)
+            result, cpu = session(directory, f"realtime{rate}", "realtime", rate, seconds, priority)
             latency = result["latency_us"]
             late_percent = 100.0 * result["late"] / max(1, result["ticks"])
+            deviation_p99 = result["period_deviation_us"]["p99"]
             print(f"realtime {rate} Hz, {seconds:g} s, recorder on: {result['ticks']} ticks, "
                   f"late {result['late']} ({late_percent:.3f} %), missed {result['missed']}; "
-                  f"tick period deviation p99 {result['period_deviation_us']['p99']} us "
+                  f"tick period deviation p99 {deviation_p99} us "
                   f"(max {result['period_deviation_us']['max']} us); latency state->stimulation (3 hops) "
                   f"p50 {latency['p50']} us, p99 {latency['p99']} us ({latency['p99'] / pong['p99_us']:.2f}x the "
                   f"ping-pong's p99 of {pong['p99_us']:.0f} us); {load()}")
+            print(f"  {cpu_line(realtime_cpu(cpu, result), pong['cpu_us'] * 1.5, 'the ping-pong x 1.5 (3 hops)')}")
+            if rate == 100:
+                floors.append(("100 Hz latency p99 / ping-pong p99", latency["p99"] / pong["p99_us"], "<=", 2.0,
+                               f"{latency['p99']} us / {pong['p99_us']:.0f} us; / the paced 3-ring's p99 "
+                               f"{paced['p99_us']:.0f} us: {latency['p99'] / paced['p99_us']:.2f}x, p50 "
+                               f"{latency['p50']} / {paced['p50_us']:.0f} us: {latency['p50'] / paced['p50_us']:.2f}x"))
+            elif rate == 500:
+                floors.append(("500 Hz late ticks", result["late"], "<=", 0, f"of {result['ticks']}"))
+            else:
+                floors.append(("1 kHz late share %", late_percent, "<=", 0.1, f"{result['late']} of {result['ticks']}"))
+                floors.append(("1 kHz period deviation p99 us", deviation_p99, "<=", 200, ""))
         if args.only == "realtime":
+            print_floors(floors)
             return 0
         ticks = 3000 if args.quick else 12000
         # the ring just before and just after the session it is the floor of: the load moves
@@ -265,6 +328,8 @@ def main() -> int:
               f"= {bare_rate / ring_rate:.2f}x the bare 3-process ring's {ring_rate:.0f} round trips/s around it; "
               f"{load()}")
         print(f"  {cpu_line(bare_cpu, ring_cpu_us)}")
+        floors.insert(0, ("lockstep ticks/s / bare ring", bare_rate / ring_rate, ">=", 0.8,
+                          f"{bare_rate:.0f} / {ring_rate:.0f}"))
         result, cpu = session(directory, "lockstep", "lockstep", 100, ticks / 100, priority)
         from fesloop.analysis.recording import read_session
 
@@ -277,6 +342,7 @@ def main() -> int:
               f"{load()}")
         per_tick = cpu.per_tick_us(states[0].log_time_ns / 1e9, states[-1].log_time_ns / 1e9, len(states) - 1)
         print(f"  {cpu_line(per_tick, ring_cpu_us)}")
+    print_floors(floors)
     return 0
 
 

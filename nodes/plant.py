@@ -29,7 +29,9 @@ latency percentiles (us), measured on this node's monotonic clock.
 
 from __future__ import annotations
 
+import os
 import time
+from array import array
 
 import numpy as np
 
@@ -42,7 +44,7 @@ from fesloop.nodes.steps import PlantStep
 
 __all__ = ["run_plant", "PlantNode"]
 
-SPIN_S = 0.0004  # the last 0.4 ms before a realtime deadline is spun, not slept (sleep overshoots)
+SPIN_NS = 200_000  # the last 0.2 ms before a realtime deadline is spun, not slept (sleep overshoots)
 
 
 class PlantNode(LoopNode):
@@ -64,11 +66,14 @@ class PlantNode(LoopNode):
         self.late = 0
         self.missed = 0
         self.rejected = 0
-        self.answered: set[int] = set()
-        self.sent_ns: list[int] = []  # monotonic publish time of each tick
-        self.latencies_ns: list[int] = []
-        self.period_ns: list[int] = []
-        self.deviation_ns: list[int] = []
+        self.answered = bytearray()  # per tick published: 1 once its answer came (a set took ~70 bytes a tick)
+        self.answered_count = 0
+        # per tick, for the whole session's percentiles: int64 arrays, 8 bytes an entry (a list
+        # of ints held 40, the plant's memory grew 3 MB a minute at 100 Hz; bench_soak.py)
+        self.sent_ns = array("q")  # monotonic publish time of each tick
+        self.latencies_ns = array("q")
+        self.period_ns = array("q")
+        self.deviation_ns = array("q")
         self._interval_start = (0, 0, 0)  # where this interval's latencies, deviations and periods begin
         self.period_ns_target = int(round(1e9 / config.rate_hz))
 
@@ -79,6 +84,7 @@ class PlantNode(LoopNode):
         if self.sent_ns:
             self.period_ns.append(now - self.sent_ns[-1])
         self.sent_ns.append(now)
+        self.answered.append(0)
         self.ticks_published += 1
 
     def take(self, inbound) -> Stimulation | None:
@@ -90,8 +96,9 @@ class PlantNode(LoopNode):
         except DecodeError:
             self.rejected += 1
             return None
-        if 0 <= stim.tick < len(self.sent_ns) and stim.tick not in self.answered:
-            self.answered.add(stim.tick)
+        if 0 <= stim.tick < len(self.sent_ns) and not self.answered[stim.tick]:
+            self.answered[stim.tick] = 1
+            self.answered_count += 1
             self.latencies_ns.append(inbound.receive_monotonic_ns - self.sent_ns[stim.tick])
         self.step.hold(stim)
         self.stim_received_ns = inbound.receive_monotonic_ns
@@ -104,7 +111,7 @@ class PlantNode(LoopNode):
             self.stim_timeout_tick = self.step.tick
 
     def diagnostics(self, final: bool = False) -> Diagnostics:
-        counters = {"ticks": self.ticks_published, "answered": len(self.answered), "final": int(final),
+        counters = {"ticks": self.ticks_published, "answered": self.answered_count, "final": int(final),
                     "realtime_priority": self.realtime_priority, "stim_timeouts": self.stim_timeouts}
         if self.stim_timeout_tick is not None:
             counters["stim_timeout_tick"] = self.stim_timeout_tick
@@ -141,7 +148,7 @@ class PlantNode(LoopNode):
             return False
         if self.lockstep:
             deadline = time.monotonic() + self.config.plant.stim_timeout_ms / 1e3
-            while tick not in self.answered:
+            while not self.answered[tick]:
                 inbound = self.bus.receive(deadline - time.monotonic())
                 if inbound is None:
                     self.missed += 1
@@ -151,8 +158,8 @@ class PlantNode(LoopNode):
             self.publish_state(self.step.update(None))  # the levels held are the answer's
             return True
         target_ns = self.start_ns + (tick + 1) * self.period_ns_target
-        self._wait_until(target_ns)
-        if tick not in self.answered:
+        self._wait_until(target_ns, answer=tick)
+        if not self.answered[tick]:
             self.late += 1
         if time.monotonic_ns() - self.stim_received_ns > self.stim_timeout_ns:
             self.drop_stimulation()
@@ -165,27 +172,37 @@ class PlantNode(LoopNode):
         self.elapsed_s = time.perf_counter() - self.started
         if not self.lockstep:
             # answers to the last ticks may still be on their way: give them one period to count
-            self._wait_until(time.monotonic_ns() + 2 * self.period_ns_target)
-            self.missed = sum(1 for tick in range(self.ticks_published - 1) if tick not in self.answered)
+            self._wait_until(time.monotonic_ns() + 2 * self.period_ns_target,
+                             answer=self.ticks_published - 1 if self.ticks_published else None)
+            self.missed = self.answered[:self.ticks_published - 1].count(0)
 
     def summary(self) -> str:
         return (f"plant: {self.ticks_published} ticks in {self.elapsed_s:.3f} s from unix {self.started_unix:.3f}, "
                 f"late {self.late}, missed {self.missed}, rejected {self.rejected}")
 
-    def _wait_until(self, target_ns: int) -> None:
-        while True:
-            remaining = (target_ns - time.monotonic_ns()) / 1e9
-            if remaining > SPIN_S:
-                inbound = self.bus.receive(remaining - SPIN_S)
-            else:
-                inbound = self.bus.receive(0)
+    def _wait_until(self, target_ns: int, answer: int | None = None) -> None:
+        """Take stimulations until `target_ns` (monotonic ns): waiting in Zenoh for the answer
+        to tick `answer` (None: none), then, answered, asleep (no wake-up of ours to publish:
+        see fesloop.nodes.waker), and the last SPIN_NS spun, not slept (sleep overshoots)."""
+        spin_from_ns = target_ns - SPIN_NS
+        while answer is None or not self.answered[answer]:
+            remaining_s = (spin_from_ns - time.monotonic_ns()) / 1e9
+            if remaining_s <= 0:
+                break
+            inbound = self.bus.receive(remaining_s)
             if inbound is not None:
                 self.take(inbound)
-                continue
-            if remaining <= 0:
+        remaining_s = (spin_from_ns - time.monotonic_ns()) / 1e9
+        if remaining_s > 0:
+            time.sleep(remaining_s)  # what comes meanwhile is taken below, before the deadline
+        while True:
+            inbound = self.bus.receive(0)
+            if inbound is not None:
+                self.take(inbound)
+            elif time.monotonic_ns() >= target_ns:
                 return
-            if remaining <= SPIN_S:
-                time.sleep(0)  # spin, but let the Zenoh callback threads take the GIL
+            else:  # under SCHED_FIFO, a spin that never yields keeps Zenoh's own threads off this CPU
+                os.sched_yield()
 
 
 def run_plant(config: SessionConfig) -> int:
