@@ -5,8 +5,9 @@ control) lets no intruder's command reach the stimulator while its own loop keep
 The intruders are separate processes (tests/intruder.py) that connect to the stimulator's printed
 endpoint while the session runs and publish N full-scale activations each, with ticks of their
 own: a stimulation answering one would carry its tick, so the recording counts what the
-stimulator acted on per intruder. A control with the controller's own (stolen) credentials
-shows the count sees commands that do get through.
+stimulator acted on per intruder. A control with the controller's own (stolen) credentials gets
+through TLS and the ACL: its commands reach the stimulator, whose gate counts and refuses them
+(they are not signed with the session key the launcher gave the controller alone).
 """
 
 from __future__ import annotations
@@ -228,10 +229,15 @@ def test_an_intruder_outside_the_acl_gets_no_command_through(attacked, name):
 
 
 @pytest.mark.bus
-def test_the_count_sees_commands_that_do_get_through(attacked):
+def test_stolen_credentials_reach_the_stimulator_and_the_session_key_refuses_them(attacked):
+    """The control: the controller's own certificate and password pass TLS and the ACL, so its
+    commands reach the stimulator (the count sees them arrive), and the stimulator's gate refuses
+    every one, unsigned: the session key is the controller's alone (fesloop.nodes.command_gate)."""
     seen, delivered = attacked["seen"]["control: stolen controller credentials"], attacked["delivered"]
     assert seen["linked"] and seen["matching"]
-    assert delivered["control: stolen controller credentials"] >= N // 2  # DROP may lose a few on a busy machine
+    assert delivered["control: stolen controller credentials"] == 0
+    refused = attacked["stimulator"]["counters"]["rejected_unauthenticated"]
+    assert refused >= N // 2  # they arrived (DROP may lose a few on a busy machine), and none was acted on
 
 
 @pytest.mark.bus
@@ -246,13 +252,13 @@ def test_the_legitimate_loop_keeps_its_rate(attacked):
     assert summary["complete"] and summary["interrupted"] and ticks >= 2 * summary["rate_hz"]
     assert abs(attacked["rate_hz"] / summary["rate_hz"] - 1) < 0.02  # the plant's clock kept time
     assert summary["missed"] <= ticks // 50 and summary["late"] <= ticks // 5
-    # every command the stimulator acted on came from the controller or the control intruder
+    # every command the stimulator acted on came from the controller
     own = [s for s in attacked["stims"] if s["tick"] < min(attacked["first_ticks"].values())]
     assert len({s["tick"] for s in own}) >= ticks - summary["missed"] - ticks // 100 - 5
-    # what it acted on by its own count: the controller's commands, one a tick, and the control's N; the
-    # other intruders' 5 N would show (1 %: joint states the recorder may have missed on a busy machine)
+    # what it acted on by its own count: the controller's commands, one a tick; the intruders' would
+    # show (1 %: joint states the recorder may have missed on a busy machine)
     counters = stimulator["counters"]
-    assert counters["accepted"] + counters["rejected"] <= ticks + N + ticks // 100
+    assert counters["accepted"] + counters["rejected"] <= ticks + ticks // 100
 
 
 @pytest.mark.bus
