@@ -26,7 +26,7 @@ def demo_config_path() -> Path:
 def run(args: argparse.Namespace) -> int:
     from fesloop.analysis.figures import plot_session
     from fesloop.analysis.recording import read_session
-    from fesloop.commands.run import run_session
+    from fesloop.commands.run import exit_status, run_session
 
     from fesloop.nodes.config import load_session
 
@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     figure = plot_session(read_session(recording), recording.with_suffix(".png"))
     print(f"  figure: {figure}")
     print(what_you_see(load_session(config), summary, figure))
-    return 0 if summary.get("complete") or summary.get("interrupted") else 1
+    return exit_status(summary)
 
 
 def what_you_see(config, summary: dict, figure: Path) -> str:

@@ -26,7 +26,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    summary = run_session(args.config, json_path=args.json, live=args.live)
+    return exit_status(run_session(args.config, json_path=args.json, live=args.live))
+
+
+def exit_status(summary: dict) -> int:
+    """0 for a session that ran to its end (or was interrupted by the user), 1 if a node was
+    lost or it ended early otherwise (`fesloop run` and `fesloop demo` alike)."""
     if summary.get("lost_nodes"):
         return 1
     return 0 if summary.get("complete") or summary.get("interrupted") else 1
