@@ -6,9 +6,10 @@ The reserve r is the fraction of motor units not fatigued. The muscle gives the 
 activation min(A, r), smoothed: an activation the reserve covers loses nothing, which Riener's
 fitness (`fatigue`) cannot do, since there every active second costs force.
 
-dr/dt = -fatigue_rate min(A, r) + (1 - r) / recovery_time, active torque x min(A, r) / A.
-fatigue_rate in 1/s, recovery_time in s. Null: fatigue_rate = 0, so r stays at its rested
-value 1 and min(A, 1) = A.
+dr/dt = -fatigue_rate min(A, r) + (1 - r)(1 - g A) / recovery_time, active torque x min(A, r) / A.
+fatigue_rate in 1/s, recovery_time in s, g (recovery_gate) dimensionless: 0 (Xia and Frey
+Law's form) recovers all the time, 1 only at rest. Null: fatigue_rate = 0, so r stays at its
+rested value 1 and min(A, 1) = A.
 """
 
 import math
@@ -27,6 +28,8 @@ SPEC = EffectSpec(
         EffectParameter("fatigue_rate", 0.1, 0.0, 0.0, 1.0, "1/s",
                         "rate at which active motor units fatigue (1 / fatigue time constant)"),
         EffectParameter("recovery_time", 30.0, 30.0, 1.0, 600.0, "s", "recovery time constant of fatigued units"),
+        EffectParameter("recovery_gate", 0.0, 0.0, 0.0, 1.0, "-",
+                        "how much activation holds recovery back (0: recovery always, 1: only at rest)"),
     ),
     state_names=tuple(f"reserve_{name}" for name in MUSCLES),
     rested_state=(1.0, 1.0, 1.0, 1.0),
@@ -58,8 +61,8 @@ def gain(epar, po, x, so, m, a):
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def rate(epar, po, x, so, activation, dx):
-    fatigue_rate, recovery_time = epar[po], epar[po + 1]
+    fatigue_rate, recovery_time, gate = epar[po], epar[po + 1], epar[po + 2]
     for m in range(N_MUSCLES):
         r = x[so + m]
         a = min(max(activation[m], 0.0), 1.0)
-        dx[so + m] = -fatigue_rate * _covered(a, r) + (1.0 - r) / recovery_time
+        dx[so + m] = -fatigue_rate * _covered(a, r) + (1.0 - r) * (1.0 - gate * a) / recovery_time

@@ -71,3 +71,5 @@ def rate(codes, par_offsets, state_offsets, epar, x, activation, dx):
             fatigue_reserve.rate(epar, par_offsets[i], x, state_offsets[i], activation, dx)
         elif codes[i] == stretch_reflex.CODE:
             stretch_reflex.rate(epar, par_offsets[i], x, state_offsets[i], activation, dx)
+        elif codes[i] == passive_hysteresis.CODE:
+            passive_hysteresis.rate(epar, par_offsets[i], x, state_offsets[i], activation, dx)
