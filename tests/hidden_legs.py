@@ -55,8 +55,9 @@ _SUBSTEPS = int(round(PERIOD / STEP))
 # 3-8 deg RMS against the nominal model (see `gap_report`) while staying physiological.
 
 _FRICTION, _STRIBECK, _FATIGUE, _FATIGUE_3C, _REFLEX, _REFLEX_FB, _HYSTERESIS, _DAHL, _RECRUIT, \
-    _RECRUIT_TS, _RESERVE, _DING = range(12)
-_N_CODES = 12
+    _RECRUIT_TS, _RESERVE, _DING, _FRICTION_ASYM, _FATIGUE_SQ, _RESERVE_REST, _REFLEX_LEN, _REFLEX_DELAY, \
+    _HYST_MEMORY, _HYST_STRETCH, _RECRUIT_HILL, _COCONTRACT, _LOAD_DRIFT, _MOMENT_ARM, _SPASM = range(24)
+_N_CODES = 24
 _N_SLOTS = 8
 
 
@@ -132,6 +133,54 @@ FORMS: dict[str, Form] = {
                                 "each elastic term's tissue hysteretic on its own"),
     "recruitment_threshold_saturation": Form(_RECRUIT_TS, (("threshold", 0.2), ("saturation", 0.75)),
                                              doc="u_in = clip((u - u_th)/(u_sat - u_th), 0, 1)"),
+    # more variants a lab meets: some are the product's families at other parameters (checked
+    # against them in tests/test_hidden_legs.py), others other authors' forms
+    "friction_asymmetric": Form(_FRICTION_ASYM, (("hip_torque", 1.6), ("knee_torque", 0.9),
+                                                 ("extension_ratio", 1.8), ("static_ratio", 2.0),
+                                                 ("stribeck_velocity", 0.2), ("smoothing_velocity", 0.05)),
+                                doc="tau_j = -F_j (e if v_j < 0 else 1)(1 + (s - 1) exp(-(v_j/v_st)^2)) "
+                                    "tanh(v_j/v_s): more friction extending than flexing, a breakaway peak"),
+    "fatigue_level_squared": Form(_FATIGUE_SQ, (("fatigue_time", 4.0), ("floor", 0.3), ("recovery_time", 30.0)),
+                                  n_states=4, rested=1.0,
+                                  doc="dp/dt = -A^2 (p - p_min)/T_fat + (1 - p)/T_rec per muscle (recovery "
+                                      "all the time, decline with the square of the activation); torque x p"),
+    "reserve_rest_recovery": Form(_RESERVE_REST, (("fatigue_rate", 0.15), ("recovery_time", 20.0)),
+                                  n_states=4, rested=1.0,
+                                  doc="dr/dt = -k min(A, r) + (1 - r)(1 - A)/T_rec per muscle (a working "
+                                      "muscle's units do not recover); torque at activation min(A, r)"),
+    "reflex_length_asymmetric": Form(_REFLEX_LEN, (("threshold", 1.0), ("gain", 1.2), ("delay", 0.06),
+                                                   ("flexor_gain_ratio", 2.5), ("length_gain", 8.0),
+                                                   ("extensor_length_threshold", 1.1),
+                                                   ("flexor_length_threshold", 0.1)), n_states=2,
+                                     doc="knee extensor: dr/dt = (G max(0, v - v_th) + K max(0, th - th_e) - r)/T, "
+                                         "flexor: (G q max(0, -v - v_th) + K max(0, th_f - th) - r)/T: a "
+                                         "length threshold as well as a velocity one, stronger hamstrings"),
+    "reflex_transport_delay": Form(_REFLEX_DELAY, (("transport_delay", 0.05), ("threshold", 0.8), ("gain", 1.8)),
+                                   doc="knee muscle m: torque G max(0, v_stretch(t - D) - v_th) at once: a "
+                                       "pure transport delay, no lag"),
+    "hysteresis_memory": Form(_HYST_MEMORY, (("fraction", 0.9), ("memory_angle", 0.05)), n_states=2,
+                              doc="dz/dt = (v - |v| z)/theta_c, tau_j = -f |tau_el,j(theta)| z_j "
+                                  "(Dahl's memory on the elastic torque as a whole)"),
+    "hysteresis_stretch_only": Form(_HYST_STRETCH, (("fraction", 1.2), ("smoothing_velocity", 0.05)),
+                                    doc="tau_j = -f tau_el,j max(0, tanh(v_j sgn(tau_el,j)/v_s)): extra "
+                                        "elastic torque while stretching, none while releasing"),
+    "recruitment_hill": Form(_RECRUIT_HILL, (("half_level", 0.4), ("exponent", 3.0)),
+                             doc="u_in = (1 + c^n) u^n/(u^n + c^n): a Hill-shaped recruitment curve"),
+    # physics in no catalogue: discover should say it cannot explain these, never name a family
+    "cocontraction_inhibition": Form(_COCONTRACT, (("inhibition", 1.0),),
+                                     doc="reciprocal inhibition: muscle m's activation x max(0, 1 - k A_antagonist)"),
+    "load_drift": Form(_LOAD_DRIFT, (("amplitude", 1.5), ("period", 23.0), ("phase", 0.7)),
+                       doc="a knee flexion torque L sin(2 pi t/P + phi) over each trial's own time: a "
+                           "support or cable whose pull drifts"),
+    "moment_arm_change": Form(_MOMENT_ARM, (("flexor_slope", 0.6), ("extensor_slope", 0.5),
+                                            ("reference_angle", 0.8)),
+                              doc="knee muscles' torque x (1 + k_f (th - th_0)) (flexor), "
+                                  "x (1 - k_e (th - th_0)) (extensor), at least 0.2: moment arms that "
+                                  "change with the knee angle"),
+    "spasm_bursts": Form(_SPASM, (("amplitude", 3.0), ("period", 8.0), ("duration", 1.2)),
+                         doc="quadriceps spasms: knee extension torque A sin^2(pi (t - t_k)/d) for "
+                             "t_k <= t < t_k + d, t_k = P (k + 0.6 h(k)), h a hash in [0, 1): "
+                             "bursts at no input's command"),
 }
 
 TRUTHS: dict[str, str] = {
@@ -148,8 +197,51 @@ TRUTHS: dict[str, str] = {
     "friction_stribeck": "joint_friction",
     "hysteresis_dahl": "passive_hysteresis",
     "recruitment_threshold_saturation": "recruitment_nonlinearity",
+    "friction_asymmetric": "joint_friction",
+    "fatigue_level_squared": "fatigue",
+    "reserve_rest_recovery": "fatigue_reserve",
+    "reflex_length_asymmetric": "stretch_reflex",
+    "reflex_transport_delay": "stretch_reflex",
+    "hysteresis_memory": "passive_hysteresis",
+    "hysteresis_stretch_only": "passive_hysteresis",
+    "recruitment_hill": "recruitment_nonlinearity",
+    "cocontraction_inhibition": "unexplained",
+    "load_drift": "unexplained",
+    "moment_arm_change": "unexplained",
+    "spasm_bursts": "unexplained",
 }
-"""Truth name -> the candidate effect `discover` should name ("none" for the null truth)."""
+"""Truth name -> the candidate effect `discover` should name ("none" for the null truth,
+"unexplained" for physics in no catalogue)."""
+
+VARIANTS: dict[str, tuple[str, ...]] = {
+    "joint_friction": ("friction_stribeck", "friction_asymmetric"),
+    "fatigue": ("fatigue_ding", "fatigue_level_squared"),
+    "fatigue_reserve": ("fatigue_three_compartment", "reserve_rest_recovery"),
+    "stretch_reflex": ("reflex_force_feedback", "reflex_length_asymmetric", "reflex_transport_delay"),
+    "passive_hysteresis": ("hysteresis_dahl", "hysteresis_memory", "hysteresis_stretch_only"),
+    "recruitment_nonlinearity": ("recruitment_threshold_saturation", "recruitment_hill"),
+}
+"""Catalogue effect -> the truths that are other forms of it (every family has at least two)."""
+
+OUT_OF_CATALOGUE = tuple(t for t, name in TRUTHS.items() if name == "unexplained")
+
+PRODUCT_EQUIVALENTS: dict[str, tuple[str, tuple[tuple[str, float], ...]]] = {
+    "friction_asymmetric": ("joint_friction", (("hip_torque", 1.6), ("knee_torque", 0.9), ("extension_ratio", 1.8),
+                                               ("static_ratio", 2.0), ("stribeck_velocity", 0.2),
+                                               ("smoothing_velocity", 0.05))),
+    "fatigue_level_squared": ("fatigue", (("fatigue_rate", 0.25), ("floor", 0.3), ("recovery_time", 30.0),
+                                          ("activation_exponent", 2.0), ("recovery_gate", 0.0))),
+    "reflex_length_asymmetric": ("stretch_reflex", (("threshold", 1.0), ("gain", 1.2), ("delay", 0.06),
+                                                    ("flexor_gain_ratio", 2.5), ("length_gain", 8.0),
+                                                    ("extensor_length_threshold", 1.1),
+                                                    ("flexor_length_threshold", 0.1))),
+    "hysteresis_memory": ("passive_hysteresis", (("fraction", 0.9), ("memory_angle", 0.05))),
+    "recruitment_threshold_saturation": ("recruitment_nonlinearity", (("weight", 1.0), ("slope", 0.0),
+                                                                      ("threshold", 0.2), ("saturation", 0.75))),
+}
+"""Variant truths that are one of the product's families at other parameter values (written here
+again in other words): truth -> (effect, its parameters). tests/test_hidden_legs.py checks they
+agree, and so the product's variant parameters."""
 
 
 def _forms(truth: str | Sequence[str]) -> list[Form]:
@@ -201,6 +293,10 @@ def _map_levels(on, table, levels):
                 high = 1.0 / (1.0 + math.exp(-s * (1.0 - mid)))
                 curve = (1.0 / (1.0 + math.exp(-s * (u - mid))) - low) / (high - low)
                 u = (1.0 - w) * u + w * curve
+            if on[_RECRUIT_HILL]:
+                c, n = table[_RECRUIT_HILL, 0], table[_RECRUIT_HILL, 1]
+                un = u ** n
+                u = (1.0 + c ** n) * un / (un + c ** n)
             if on[_RECRUIT_TS]:
                 u = min(max((u - table[_RECRUIT_TS, 0]) / (table[_RECRUIT_TS, 1] - table[_RECRUIT_TS, 0]),
                             0.0), 1.0)
@@ -282,6 +378,11 @@ def _rates(p, on, table, so, x, act, row, hip_ext, knee_ext, t, t0, h, knee_angl
             a = x[so[_FATIGUE_3C] + m]
         if on[_RESERVE]:
             a = min(a, x[so[_RESERVE] + m])
+        if on[_RESERVE_REST]:
+            a = min(a, x[so[_RESERVE_REST] + m])
+        if on[_COCONTRACT]:
+            antagonist = act[row, m + 1] if m % 2 == 0 else act[row, m - 1]
+            a *= max(0.0, 1.0 - table[_COCONTRACT, 0] * max(antagonist, 0.0))
         if on[_REFLEX_FB] and m >= 2:
             a = min(a + x[so[_REFLEX_FB] + 2 * (m - 2)], 1.0)
         a = a if a > 0.0 else 0.0
@@ -289,6 +390,12 @@ def _rates(p, on, table, so, x, act, row, hip_ext, knee_ext, t, t0, h, knee_angl
                                p[base + MUS_B2], hip if on_hip else knee, hip_v if on_hip else knee_v)
         if on[_FATIGUE]:
             tau *= x[so[_FATIGUE] + m]
+        if on[_FATIGUE_SQ]:
+            tau *= x[so[_FATIGUE_SQ] + m]
+        if on[_MOMENT_ARM] and not on_hip:
+            lever = knee - table[_MOMENT_ARM, 2]
+            arm = 1.0 + table[_MOMENT_ARM, 0] * lever if m == 2 else 1.0 - table[_MOMENT_ARM, 1] * lever
+            tau *= max(arm, 0.2)
         if on[_DING]:
             tau *= x[so[_DING] + m]
             dx[so[_DING] + m] = ((1.0 - x[so[_DING] + m]) / table[_DING, 0]
@@ -315,6 +422,53 @@ def _rates(p, on, table, so, x, act, row, hip_ext, knee_ext, t, t0, h, knee_angl
                 knee_flexion += friction
     if on[_REFLEX]:
         knee_flexion += x[so[_REFLEX] + 1] - x[so[_REFLEX]]
+    if on[_FRICTION_ASYM]:
+        for j in range(2):
+            v = hip_v if j == 0 else knee_v
+            level = table[_FRICTION_ASYM, j]
+            if v < 0.0:
+                level = level * table[_FRICTION_ASYM, 2]
+            level = level * (1.0 + (table[_FRICTION_ASYM, 3] - 1.0) * math.exp(-(v / table[_FRICTION_ASYM, 4]) ** 2))
+            friction = -level * math.tanh(v / table[_FRICTION_ASYM, 5])
+            if j == 0:
+                hip_flexion += friction
+            else:
+                knee_flexion += friction
+    if on[_REFLEX_LEN]:
+        knee_flexion += x[so[_REFLEX_LEN] + 1] - x[so[_REFLEX_LEN]]
+    if on[_REFLEX_DELAY]:
+        past_velocity = _delayed(knee_velocity_hist, n_last, t0, h, t - table[_REFLEX_DELAY, 0])
+        threshold, gain = table[_REFLEX_DELAY, 1], table[_REFLEX_DELAY, 2]
+        # the hamstrings' reflex (stretched by extension) flexes, the quadriceps' extends
+        knee_flexion += gain * (max(0.0, -past_velocity - threshold) - max(0.0, past_velocity - threshold))
+    if on[_HYST_MEMORY]:
+        f = table[_HYST_MEMORY, 0]
+        hip_flexion -= f * abs(_elastic(p, P_PASSIVE_HIP, hip)) * x[so[_HYST_MEMORY]]
+        knee_flexion -= f * abs(_elastic(p, P_PASSIVE_KNEE, knee)) * x[so[_HYST_MEMORY] + 1]
+    if on[_HYST_STRETCH]:
+        f, vs = table[_HYST_STRETCH, 0], table[_HYST_STRETCH, 1]
+        for j in range(2):
+            elastic = _elastic(p, P_PASSIVE_HIP if j == 0 else P_PASSIVE_KNEE, hip if j == 0 else knee)
+            v = hip_v if j == 0 else knee_v
+            stretching = max(0.0, math.tanh(v * (1.0 if elastic >= 0.0 else -1.0) / vs))
+            if j == 0:
+                hip_flexion -= f * elastic * stretching
+            else:
+                knee_flexion -= f * elastic * stretching
+    if on[_LOAD_DRIFT]:
+        amplitude, period, phase = table[_LOAD_DRIFT, 0], table[_LOAD_DRIFT, 1], table[_LOAD_DRIFT, 2]
+        knee_flexion += amplitude * math.sin(2.0 * math.pi * (t - t0) / period + phase)
+    if on[_SPASM]:
+        amplitude, period, duration = table[_SPASM, 0], table[_SPASM, 1], table[_SPASM, 2]
+        k = int(math.floor((t - t0) / period))
+        for burst in (k - 1, k):  # a burst may run over into the next period
+            if burst < 0:
+                continue
+            noise = math.sin(12.9898 * burst + 4.1414) * 43758.5453
+            onset = period * (burst + 0.6 * (noise - math.floor(noise)))
+            into = t - t0 - onset
+            if 0.0 <= into < duration:
+                knee_flexion -= amplitude * math.sin(math.pi * into / duration) ** 2
     if on[_HYSTERESIS]:
         f, vs = table[_HYSTERESIS, 0], table[_HYSTERESIS, 1]
         hip_flexion -= f * abs(_elastic(p, P_PASSIVE_HIP, hip)) * math.tanh(hip_v / vs)
@@ -345,6 +499,32 @@ def _rates(p, on, table, so, x, act, row, hip_ext, knee_ext, t, t0, h, knee_angl
         for m in range(4):
             a = min(max(act[row, m], 0.0), 1.0)
             dx[o + m] = -rate * min(a, x[o + m]) + (1.0 - x[o + m]) / recovery
+    if on[_RESERVE_REST]:
+        rate, recovery = table[_RESERVE_REST, 0], table[_RESERVE_REST, 1]
+        o = so[_RESERVE_REST]
+        for m in range(4):
+            a = min(max(act[row, m], 0.0), 1.0)
+            dx[o + m] = -rate * min(a, x[o + m]) + (1.0 - x[o + m]) * (1.0 - a) / recovery
+    if on[_FATIGUE_SQ]:
+        fatigue_time, floor, recovery = table[_FATIGUE_SQ, 0], table[_FATIGUE_SQ, 1], table[_FATIGUE_SQ, 2]
+        o = so[_FATIGUE_SQ]
+        for m in range(4):
+            a = min(max(act[row, m], 0.0), 1.0)
+            dx[o + m] = -a * a * (x[o + m] - floor) / fatigue_time + (1.0 - x[o + m]) / recovery
+    if on[_REFLEX_LEN]:
+        threshold, gain, lag = table[_REFLEX_LEN, 0], table[_REFLEX_LEN, 1], table[_REFLEX_LEN, 2]
+        ratio, length_gain = table[_REFLEX_LEN, 3], table[_REFLEX_LEN, 4]
+        extensor_at, flexor_at = table[_REFLEX_LEN, 5], table[_REFLEX_LEN, 6]
+        o = so[_REFLEX_LEN]
+        extensor = gain * max(0.0, knee_v - threshold) + length_gain * max(0.0, knee - extensor_at)
+        flexor = ratio * gain * max(0.0, -knee_v - threshold) + length_gain * max(0.0, flexor_at - knee)
+        dx[o] = (extensor - x[o]) / lag
+        dx[o + 1] = (flexor - x[o + 1]) / lag
+    if on[_HYST_MEMORY]:
+        theta_c = table[_HYST_MEMORY, 1]
+        o = so[_HYST_MEMORY]
+        dx[o] = (hip_v - abs(hip_v) * x[o]) / theta_c
+        dx[o + 1] = (knee_v - abs(knee_v) * x[o + 1]) / theta_c
     if on[_FATIGUE_3C]:
         f_rate, r_rate = table[_FATIGUE_3C, 0], table[_FATIGUE_3C, 1]
         recruit, release = table[_FATIGUE_3C, 2], table[_FATIGUE_3C, 3]
@@ -467,11 +647,17 @@ def _factors(seed: int, mismatch: float, n: int) -> np.ndarray:
     return 1.0 + mismatch * normal
 
 
-def truth_subject(seed: int, mismatch: float = 0.0) -> Subject:
+def truth_subject(seed: int, mismatch: float = 0.0, viscosity_factor: float = 1.0) -> Subject:
     """The truth's base model: the default subject, with mismatch > 0 its segment masses and
     inertias, its passive c1..c6 and viscosities each scaled by 1 + mismatch N(0, 1) (clipped
-    at 2.5 SD), drawn from `seed`."""
+    at 2.5 SD), drawn from `seed`; both joints' viscosities times `viscosity_factor` (a subject
+    whose damping is off by that factor from the nominal one)."""
     subject = default_subject()
+    if viscosity_factor != 1.0:
+        subject = dataclasses.replace(subject, passive=dataclasses.replace(subject.passive, **{
+            name: dataclasses.replace(subject.passive.joint(name),
+                                      viscosity=subject.passive.joint(name).viscosity * viscosity_factor)
+            for name in ("hip", "knee")}))
     if mismatch == 0.0:
         return subject
     f = iter(float(x) for x in _factors(seed, mismatch, 18))
@@ -615,10 +801,10 @@ def trial_designs(seed: int) -> tuple[list[Trial], list[Trial]]:
 
 # --- trajectories, gaps, files ------------------------------------------------------------------
 
-def truth_angles(truth: str | Sequence[str], seed: int, mismatch: float = 0.0):
+def truth_angles(truth: str | Sequence[str], seed: int, mismatch: float = 0.0, viscosity_factor: float = 1.0):
     """Noise-free truth angles (n, 2) rad for every trial of both sets: (fit, heldout) lists,
     with the designs: returns (fit_designs, heldout_designs, fit_angles, heldout_angles)."""
-    subject = truth_subject(seed, mismatch)
+    subject = truth_subject(seed, mismatch, viscosity_factor)
     fit, heldout = trial_designs(seed)
     return (fit, heldout, [simulate_truth(truth, subject, t) for t in fit],
             [simulate_truth(truth, subject, t) for t in heldout])
@@ -652,14 +838,15 @@ def rms_gap_deg(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> float:
     return math.degrees(math.sqrt(squares / count))
 
 
-def nominal_gaps(truth: str | Sequence[str], seed: int, mismatch: float = 0.0) -> tuple[float, float]:
+def nominal_gaps(truth: str | Sequence[str], seed: int, mismatch: float = 0.0,
+                 viscosity_factor: float = 1.0) -> tuple[float, float]:
     """Noise-free RMS gap (deg) between the truth and the nominal model: (fit set, held-out set)."""
-    fit, heldout, fit_truth, heldout_truth = truth_angles(truth, seed, mismatch)
+    fit, heldout, fit_truth, heldout_truth = truth_angles(truth, seed, mismatch, viscosity_factor)
     return (rms_gap_deg(fit_truth, nominal_angles(fit)), rms_gap_deg(heldout_truth, nominal_angles(heldout)))
 
 
 def make_trials(truth: str | Sequence[str], seed: int, directory: Path, *, mismatch: float = 0.0,
-                noise_deg: float = 0.5) -> tuple[list[Path], list[Path]]:
+                noise_deg: float = 0.5, viscosity_factor: float = 1.0) -> tuple[list[Path], list[Path]]:
     """Simulate the truth leg (default subject + the hidden effect(s); a sequence = several
     effects at once) on the fit set and the held-out set, add Gaussian goniometer noise
     (noise_deg SD, deg, independent per angle sample), write the CSVs into directory and return
@@ -668,7 +855,7 @@ def make_trials(truth: str | Sequence[str], seed: int, directory: Path, *, misma
     The same (truth, seed, mismatch, noise_deg) always writes the same files."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    fit, heldout, fit_truth, heldout_truth = truth_angles(truth, seed, mismatch)
+    fit, heldout, fit_truth, heldout_truth = truth_angles(truth, seed, mismatch, viscosity_factor)
     noise = np.random.default_rng([seed, 3])
     sd = math.radians(noise_deg)
     paths: tuple[list[Path], list[Path]] = ([], [])
