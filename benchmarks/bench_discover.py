@@ -2,6 +2,7 @@
 
     python benchmarks/bench_discover.py [--sweep NAME] [--truths a,b,...] [--seeds 0,1,2 | 100-119]
                                         [--mismatch 0.03] [--workers N] [--candidates a,b,...] [--json PATH]
+    python benchmarks/bench_discover.py --confusion [--cases KIND|LABEL,...] [--clean N] [--workers N] [--json PATH]
 
 Data: tests/hidden_legs.py's fit set (8 trials, 230 s at 100 Hz: three whole-leg drops, a
 knee drop, intermittent hamstrings, quadriceps/hamstrings alternation, a quadriceps staircase,
@@ -25,11 +26,30 @@ cases), with its floor:
     other     the six other functional forms, seed 1: every one named, held-out gap halved
     mismatch  our six forms with 3 % parameter mismatch, seed 2: every one named, gap halved
     pairs     two hidden effects at once, seed 3: both named, gap halved
+
+--confusion runs `fesloop discover` (in-process, as a user would) on every case of `cases()`
+and reads its verdict from R.json's ``effect`` field (a named effect, ``none`` or, once
+discover says so, ``unexplained``; a pair's from ``effects``):
+    catalogue         our six forms, seed 0
+    variant           every other form of a catalogue family (hidden_legs.VARIANTS), seed 1
+    pair              two hidden effects at once, seed 3
+    viscosity         a velocity-dependent effect in a subject whose viscosities are twice the
+                      model's, seed 4
+    out_of_catalogue  physics in no catalogue (hidden_legs.OUT_OF_CATALOGUE), seed 5
+    clean             no hidden effect, seeds 100-119 (--clean N: the first N)
+It prints each case's verdict, held-out gap before -> after (the 5 trials discover never sees,
+the given model against the file it wrote) and its time, then the confusion matrix (truth x
+verdict) and the floors: the right name in every catalogue, variant, pair and viscosity case
+with the held-out gap at least halved; `unexplained` (or a new family, a name in no catalogue)
+and never a catalogue name for the out-of-catalogue cases; `none` on at least 19 of 20 clean
+cases; at most 120 s a case. --cases keeps the cases of those kinds or labels (a reduced run).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import sys
@@ -74,6 +94,137 @@ def _right(truth: str, named: tuple[str, ...], expected: tuple[str, ...], unchan
     return first and after <= 0.5 * before
 
 
+class Case:
+    """One --confusion case: hidden `forms` (a tuple: several at once) on truth seed `seed`,
+    the truth subject's viscosities times `viscosity_factor`; `expected`: the names discover
+    should give ("none"; "unexplained": anything but a catalogue name)."""
+
+    def __init__(self, kind: str, forms: tuple[str, ...], seed: int, expected: tuple[str, ...],
+                 viscosity_factor: float = 1.0):
+        self.kind, self.forms, self.seed, self.expected = kind, forms, seed, expected
+        self.viscosity_factor = viscosity_factor
+        self.label = "+".join(forms) + (f" (viscosity x{viscosity_factor:g})" if viscosity_factor != 1.0 else "")
+        if kind == "clean":
+            self.label = f"none seed {seed}"
+
+    @property
+    def truth(self) -> str:
+        return "clean" if self.kind == "clean" else self.label
+
+
+def cases(clean: int = 20) -> list[Case]:
+    out = [Case("catalogue", (name,), 0, (name,)) for name in OURS.split(",")]
+    out += [Case("variant", (truth,), 1, (effect,)) for effect, truths in hidden_legs.VARIANTS.items()
+            for truth in truths]
+    out += [Case("pair", ("fatigue", "joint_friction"), 3, ("fatigue", "joint_friction")),
+            Case("pair", ("stretch_reflex", "recruitment_nonlinearity"), 3,
+                 ("stretch_reflex", "recruitment_nonlinearity"))]
+    out += [Case("viscosity", (name,), 4, (name,), viscosity_factor=2.0) for name in ("stretch_reflex", "joint_friction")]
+    out += [Case("out_of_catalogue", (truth,), 5, ("unexplained",)) for truth in hidden_legs.OUT_OF_CATALOGUE]
+    out += [Case("clean", ("none",), seed, ("none",)) for seed in range(100, 100 + clean)]
+    return out
+
+
+def _verdict_right(case: Case, effect: str, effects: tuple[str, ...], catalogue, before: float, after: float) -> bool:
+    if case.kind == "clean":
+        return effect == "none"
+    if case.kind == "out_of_catalogue":
+        return effect != "none" and effect not in catalogue
+    named = set(effects) == set(case.expected) if case.kind == "pair" else effect == case.expected[0]
+    return named and after <= 0.5 * before
+
+
+def run_confusion(args) -> int:
+    """--confusion: every case through `fesloop discover`, the verdict read from R.json."""
+    from fesloop import cli
+    from fesloop.analysis.discover import CANDIDATES, load_trials
+    from fesloop.leg import load_subject
+
+    model = load_subject("default")
+    chosen = cases(args.clean)
+    if args.cases:
+        keep = set(args.cases.split(","))
+        chosen = [c for c in chosen if c.kind in keep or c.label in keep or c.truth in keep]
+        if not chosen:
+            raise SystemExit(f"--cases {args.cases}: no case of those kinds or labels")
+    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; {len(chosen)} cases; "
+          f"catalogue: {', '.join(CANDIDATES)}", flush=True)
+    rows, baseline_s = [], None
+    for case in chosen:
+        with tempfile.TemporaryDirectory() as folder:
+            folder = Path(folder)
+            forms = case.forms if len(case.forms) > 1 else case.forms[0]
+            fit, heldout = hidden_legs.make_trials(forms, case.seed, folder / "trials",
+                                                   viscosity_factor=case.viscosity_factor)
+            held = load_trials(heldout)
+            if baseline_s is None:
+                baseline_s = _one_pass_s(load_trials(fit))
+                print(f"baseline: one simulation of the fit set on one core: {baseline_s * 1e3:.1f} ms", flush=True)
+            argv = ["discover", *map(str, fit), "--model", "default", "--out", str(folder / "M2.toml"),
+                    "--report", str(folder / "R.json"), "--quiet"]
+            if args.workers:
+                argv += ["--workers", str(args.workers)]
+            began, cpu_began = time.perf_counter(), time.process_time()
+            with contextlib.redirect_stdout(io.StringIO()):
+                status = cli.main(argv)
+            seconds, cpu_seconds = time.perf_counter() - began, time.process_time() - cpu_began
+            if status != 0:
+                raise SystemExit(f"{case.label}: fesloop discover exited {status}")
+            report = json.loads((folder / "R.json").read_text(encoding="utf-8"))
+            result = load_subject(folder / "M2.toml")
+        effect, effects = report["effect"], tuple(report["effects"])
+        verdict = "+".join(effects) if case.kind == "pair" and len(effects) > 1 else effect
+        before = hidden_legs.model_gap_deg(model, held)
+        after = hidden_legs.model_gap_deg(result, held)
+        right = _verdict_right(case, effect, effects, CANDIDATES, before, after)
+        print(f"{case.kind:16s} {case.label:48s} -> {verdict:28s} {'right' if right else 'WRONG'}; held-out gap "
+              f"{before:5.2f} -> {after:5.2f} deg ({after / before:4.2f}x); {seconds:6.1f} s "
+              f"(cpu {cpu_seconds:6.1f} s, {seconds / baseline_s:,.0f}x the baseline); load {os.getloadavg()[0]:.2f}",
+              flush=True)
+        rows.append({"kind": case.kind, "label": case.label, "truth": case.truth, "seed": case.seed,
+                     "expected": list(case.expected), "effect": effect, "effects": list(effects), "verdict": verdict,
+                     "right": right, "heldout_gap_before_deg": before, "heldout_gap_after_deg": after,
+                     "seconds": seconds, "cpu_seconds": cpu_seconds})
+
+    columns = list(CANDIDATES) + ["none", "unexplained"]
+    columns += sorted({r["verdict"] for r in rows} - set(columns))  # pairs, new families
+    matrix: dict[str, dict[str, int]] = {}
+    for r in rows:
+        matrix.setdefault(r["truth"], {}).setdefault(r["verdict"], 0)
+        matrix[r["truth"]][r["verdict"]] += 1
+    short = {c: c.replace("recruitment_nonlinearity", "recruit").replace("passive_hysteresis", "hysteresis")
+             .replace("fatigue_reserve", "reserve").replace("stretch_reflex", "reflex")
+             .replace("joint_friction", "friction") for c in columns}
+    print("\nconfusion matrix (rows: truth, columns: R.json's verdict; counts)")
+    print(f"{'':52s} " + " ".join(f"{short[c][:16]:>16s}" for c in columns))
+    for truth, counts in matrix.items():
+        print(f"{truth[:52]:52s} " + " ".join(f"{counts.get(c, 0) or '.':>16}" for c in columns))
+
+    def floor(kinds, text, ok) -> None:
+        group = [r for r in rows if r["kind"] in kinds]
+        if group:
+            good = sum(r["right"] for r in group)
+            print(f"  {text}: {good}/{len(group)}: {'PASS' if ok(good, len(group)) else 'FAIL'}")
+
+    print("\nfloors")
+    floor(("catalogue", "variant", "pair", "viscosity"), "right name, held-out gap at least halved",
+          lambda good, n: good == n)
+    floor(("out_of_catalogue",), "unexplained or a new family, never a catalogue name", lambda good, n: good == n)
+    wrong_name = sum(r["effect"] in CANDIDATES for r in rows if r["kind"] == "out_of_catalogue")
+    if any(r["kind"] == "out_of_catalogue" for r in rows):
+        print(f"  out-of-catalogue cases given a catalogue name: {wrong_name}")
+    floor(("clean",), "none on clean cases (floor: at most 1 in 20 not)",
+          lambda good, n: n - good <= max(1, n // 20) if n >= 20 else good >= n - 1)
+    times = np.array([r["seconds"] for r in rows])
+    print(f"  time a case: median {np.median(times):.1f} s, max {times.max():.1f} s (floor {FLOOR_S:.0f} s: "
+          f"{'PASS' if times.max() <= FLOOR_S else 'FAIL'}); cpu median "
+          f"{np.median([r['cpu_seconds'] for r in rows]):.1f} s")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"baseline_s": baseline_s, "rows": rows, "confusion": matrix},
+                                              indent=2) + "\n")
+    return 0
+
+
 def _one_pass_s(trials) -> float:
     """One simulation of every fit trial, one core, the fitting step: the run's baseline."""
     from fesloop.analysis.discover.engine import Engine, prepare
@@ -99,7 +250,13 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--candidates", help="comma-separated candidate effects (default: all of CANDIDATES)")
     parser.add_argument("--json")
+    parser.add_argument("--confusion", action="store_true",
+                        help="every hidden-effect case and 20 clean ones through fesloop discover: confusion matrix, floors")
+    parser.add_argument("--cases", help="with --confusion: only the cases of these kinds or labels (comma-separated)")
+    parser.add_argument("--clean", type=int, default=20, help="with --confusion: this many clean cases (default 20)")
     args = parser.parse_args()
+    if args.confusion:
+        return run_confusion(args)
     allowed_misses = None
     if args.sweep:
         args.truths, args.seeds, args.mismatch, allowed_misses = SWEEPS[args.sweep]
