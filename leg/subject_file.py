@@ -134,8 +134,11 @@ def parse_subject(data: dict, source: str = "<subject>") -> Subject:
     effects = []
     for name in data.get("effects", {}):      # in the file's order, which the integrator keeps
         params = getattr(table.effects, name)
+        # the keys the file gives (a missing one takes its default where it is used): a file
+        # written before an effect gained a parameter reads and writes back as it was
+        given = data["effects"][name] or {}
         effects.append(EffectConfig(name, tuple((p.name, getattr(params, p.name))
-                                                for p in effect_registry.EFFECTS[name].parameters)))
+                                                for p in effect_registry.EFFECTS[name].parameters if p.name in given)))
     return Subject(
         name=table.name,
         gravity=table.gravity,

@@ -26,7 +26,7 @@ SPEC = EffectSpec(
         EffectParameter("knee_torque", 0.3, 0.0, 0.0, 10.0, "N m", "friction torque at the knee"),
         EffectParameter("smoothing_velocity", 0.05, 0.05, 0.005, 1.0, "rad/s",
                         "velocity over which the sign is smoothed"),
-        EffectParameter("static_ratio", 1.0, 1.0, 1.0, 5.0, "-",
+        EffectParameter("static_ratio", 1.0, 1.0, 0.5, 5.0, "-",
                         "breakaway (static) torque over the sliding torque; 1: no Stribeck peak"),
         EffectParameter("stribeck_velocity", 0.3, 0.3, 0.01, 2.0, "rad/s",
                         "velocity over which the breakaway torque falls to the sliding one"),

@@ -40,8 +40,8 @@ SPEC = EffectSpec(
                         "knee flexion beyond which the quadriceps' length reflex starts"),
         EffectParameter("flexor_length_threshold", 0.2, 0.2, -0.3, 1.5, "rad",
                         "knee flexion below which the hamstrings' length reflex starts"),
-        EffectParameter("stages", 1.0, 1.0, 1.0, float(MAX_STAGES), "-",
-                        "number of equal lags the delay is split into (rounded; 1: a lag, 4: near a pure delay)"),
+        EffectParameter("stages", 1.0, 1.0, 0.5, float(MAX_STAGES), "-",
+                        "number of equal lags the delay is split into (rounded, at least 1; 1: a lag, 4: near a pure delay)"),
     ),
     state_names=("reflex_knee_extensor", "reflex_knee_flexor")
     + tuple(f"reflex_{muscle}_stage_{k}" for muscle in ("knee_extensor", "knee_flexor") for k in range(1, MAX_STAGES)),
