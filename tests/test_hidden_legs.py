@@ -132,6 +132,25 @@ def test_the_reserve_forms_agree_with_the_products_smoothed_reserve(truth, gate,
     assert np.max(np.abs(truth_angles - hl.simulate_truth("none", subject, trial))) > 0.5
 
 
+def test_the_reflex_cascade_approaches_the_pure_transport_delay(designs):
+    """The product's reflex through n equal lags of total time D (`stages`) against the truth's
+    pure transport delay D, written with a delay line: closer with every stage, within 0.1 deg
+    RMS at n = 4, where the truth is 4 deg from the nominal model."""
+    fit, _ = designs
+    subject = hl.default_subject()
+    params = dict(hl.FORMS["reflex_transport_delay"].params)
+    knee_drop = fit[3]
+    truth = hl.simulate_truth("reflex_transport_delay", subject, knee_drop)
+    gaps = []
+    for stages in (1, 2, 4):
+        effect = EffectConfig("stretch_reflex", (("threshold", params["threshold"]), ("gain", params["gain"]),
+                                                 ("delay", params["transport_delay"]), ("stages", float(stages))))
+        product = _angles(simulate(subject.with_effect(effect), knee_drop, max_step=hl.STEP))
+        gaps.append(hl.rms_gap_deg([product], [truth]))
+    assert gaps[0] > gaps[1] > gaps[2] and gaps[2] < 0.1 and gaps[2] < gaps[0] / 2, gaps
+    assert hl.rms_gap_deg([hl.simulate_truth("none", subject, knee_drop)], [truth]) > 2.0
+
+
 def test_the_catalogue_of_truths():
     """Every catalogue family has at least two other forms, each a truth that should be named as
     it; at least two truths are in no catalogue, and their expected verdict is "unexplained"."""
