@@ -81,30 +81,19 @@ def test_no_effect_truth_is_the_product_simulation(designs, nominal):
         assert np.max(np.abs(got - _angles(simulate(mismatched, trial)))) < 1e-4
 
 
-@pytest.mark.parametrize("name", ["joint_friction", "fatigue", "stretch_reflex", "passive_hysteresis",
-                                  "recruitment_nonlinearity"])
-def test_our_forms_typed_again_agree_with_the_product_effects(name, designs):
+_OUR_FORMS = ("joint_friction", "fatigue", "stretch_reflex", "passive_hysteresis", "recruitment_nonlinearity")
+
+
+@pytest.mark.parametrize("truth, effect, params", [(name, name, hl.FORMS[name].params) for name in _OUR_FORMS]
+                         + [(t, *hl.PRODUCT_EQUIVALENTS[t]) for t in hl.PRODUCT_EQUIVALENTS],
+                         ids=list(_OUR_FORMS) + list(hl.PRODUCT_EQUIVALENTS))
+def test_our_forms_typed_again_agree_with_the_product_effects(truth, effect, params, designs):
     """hidden_legs writes our five forms from the effect modules' docstrings, without calling
-    them; the product's effect (same parameters, same 1 ms step) must give the same legs."""
-    fit, heldout = designs
-    subject = hl.default_subject()
-    form = hl.FORMS[name]
-    with_effect = subject.with_effect(EffectConfig(name, form.params))
-    moved = 0.0
-    for trial in (fit[0], fit[3], fit[4], fit[6], heldout[4]):
-        truth = hl.simulate_truth(name, subject, trial)
-        product = _angles(simulate(with_effect, trial, max_step=hl.STEP))
-        assert np.max(np.abs(truth - product)) < 1e-4, trial.name
-        moved = max(moved, float(np.max(np.abs(truth - hl.simulate_truth("none", subject, trial)))))
-    assert moved > 0.05  # rad: the comparison is not between two base models
-
-
-@pytest.mark.parametrize("truth, effect, params", [(t, *hl.PRODUCT_EQUIVALENTS[t]) for t in hl.PRODUCT_EQUIVALENTS])
-def test_variants_that_are_our_families_agree_with_the_product_effects(truth, effect, params, designs):
-    """Variants written in other words (an asymmetric Stribeck friction, a level-squared fatigue
+    them, and variants in other words (an asymmetric Stribeck friction, a level-squared fatigue
     recovering all the time, a length-and-velocity reflex with stronger hamstrings, Dahl's
-    memory on the elastic torque, a threshold-saturation recruitment) are the product's
-    families at other values of their variant parameters: the same legs, to 1e-4 rad."""
+    memory on the elastic torque, a threshold-saturation recruitment) that are the product's
+    families at other values of their variant parameters; the product's effect (same
+    parameters, same 1 ms step) must give the same legs, to 1e-4 rad."""
     fit, heldout = designs
     subject = hl.default_subject()
     with_effect = subject.with_effect(EffectConfig(effect, params))
@@ -114,7 +103,7 @@ def test_variants_that_are_our_families_agree_with_the_product_effects(truth, ef
         product = _angles(simulate(with_effect, trial, max_step=hl.STEP))
         assert np.max(np.abs(truth_angles - product)) < 1e-4, trial.name
         moved = max(moved, float(np.max(np.abs(truth_angles - hl.simulate_truth("none", subject, trial)))))
-    assert moved > 0.05
+    assert moved > 0.05  # rad: the comparison is not between two base models
 
 
 @pytest.mark.parametrize("truth, gate", [("fatigue_reserve", 0.0), ("reserve_rest_recovery", 1.0)])
