@@ -3,9 +3,15 @@
 A *truth* is the default subject plus one or more effects the nominal model lacks, each written
 out here again, independently of `fesloop.leg.effects` (the product's effect hooks are never
 called for the truth): our own six forms, typed again from the effect modules' docstrings, and
-six other functional forms of the same physical effects, because real legs do not follow our
-equations (two of fatigue: Xia and Frey Law's three compartments with their recruitment drive,
-and Ding's force-driven fatigue). `TRUTHS` maps each truth to the candidate effect `discover` should name.
+two or three other forms of each, because real legs do not follow our equations (for fatigue:
+Ding's force-driven fatigue and a level-squared fitness that recovers all the time; for the
+reserve: Xia and Frey Law's three compartments with their recruitment drive, and a reserve that
+recovers only at rest; ...: `VARIANTS`), some of them our families at other values of their
+variant parameters (`PRODUCT_EQUIVALENTS`), and four effects in no catalogue
+(`OUT_OF_CATALOGUE`: reciprocal inhibition, a drifting knee load, moment arms changing with the
+knee angle, quadriceps spasm bursts). `TRUTHS` maps each truth to the candidate effect
+`discover` should name ("unexplained" for those in no catalogue). A truth subject may also have
+its viscosities off by a factor (`truth_subject(..., viscosity_factor=2)`).
 
 The base dynamics are the product's: this module's RK4 (1 ms steps, landing on every 10 ms
 sample) calls the compiled scalar functions of `fesloop.leg.equations` for Eq. 1, 3-7, and the
