@@ -10,6 +10,10 @@ knee_extensor.
 Parameters (`Subject`, immutable, from a subject file) are separate from state (`LegState`).
 """
 
+from fesloop.leg import compile_cache
+
+compile_cache.configure()  # before any kernel is decorated: a cache keyed by the kernels' sources
+
 from fesloop.leg.parameters import (JOINTS, MUSCLES, EffectConfig, Muscle, Muscles, Passive,
                                     PassiveJoint, Segment, Subject, parameter_vector)
 from fesloop.leg.simulation import (DEFAULT_MAX_STEP, LegSimulator, SimulationResult, initial_state,
