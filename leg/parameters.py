@@ -137,6 +137,28 @@ class Subject:
     passive: Passive
     muscles: Muscles
     effects: tuple[EffectConfig, ...] = field(default=())
+    uncertainty: tuple[tuple[str, float], ...] = field(default=())
+    """Standard errors (1 SD, the parameter's SI unit) of some base parameters, by name
+    (`BASE_PARAMETERS`), as `fesloop fit` estimated them: what the subject's identification
+    knows. A parameter without one is as uncertain as the subject file's defaults say."""
+
+    def standard_error(self, name: str) -> float | None:
+        """The standard error of base parameter `name`, None when the subject carries none."""
+        return dict(self.uncertainty).get(name)
+
+    def with_uncertainty(self, errors: dict[str, float | None]) -> "Subject":
+        """A copy with the standard errors of `errors` set; None or a non-finite value removes
+        one (a refitted value the data did not determine has no identified error)."""
+        table = dict(self.uncertainty)
+        for name, error in errors.items():
+            if name not in _BASE:
+                raise ValueError(f"uncertainty of an unknown base parameter {name!r}")
+            if error is None or not math.isfinite(error) or error <= 0.0:
+                table.pop(name, None)
+            else:
+                table[name] = float(error)
+        ordered = tuple((name, table[name]) for name in BASE_PARAMETERS if name in table)
+        return dataclasses.replace(self, uncertainty=ordered)
 
     def effect(self, name: str) -> EffectConfig | None:
         for effect in self.effects:

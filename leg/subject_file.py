@@ -11,6 +11,10 @@ Layout (all keys required; the paper's symbols in brackets)::
     [muscles.<hip_flexor|hip_extensor|knee_flexor|knee_extensor>]
         natural_frequency (rad/s), delay (s), torque_angle = [a0, a1, a2], torque_velocity = [b1, b2]
     [effects.<name>]  parameters of an effect (optional; see fesloop.leg.effects)
+    [uncertainty]     "<parameter>" = standard error (optional): 1 SD of a base parameter, by its
+                      `fesloop.leg.parameters` name (e.g. "passive.knee.viscosity", "passive.knee.c5",
+                      "muscles.knee_extensor.a0", "shank.inertia"), in its unit; `fesloop fit` writes
+                      the ones it estimates, `fesloop discover` holds its base refit to them
 
 Each table is declared once below (`SubjectTable` and its parts, an effect's table from its
 `EffectSpec`) and parsed by `fesloop.schema.parse`: every mistake is one `UserError`,
@@ -20,6 +24,7 @@ back into an existing file's text, keeping its comments (what ``fesloop fit --ou
 
 from __future__ import annotations
 
+import difflib
 from pathlib import Path
 from typing import Annotated
 
@@ -27,8 +32,8 @@ import msgspec
 from msgspec import Meta
 
 from fesloop.leg import effects as effect_registry
-from fesloop.leg.parameters import (JOINTS, MUSCLES, EffectConfig, Muscle, Muscles, Passive,
-                                    PassiveJoint, Segment, Subject)
+from fesloop.leg.parameters import (BASE_PARAMETERS, JOINTS, MUSCLES, EffectConfig, Muscle, Muscles, Passive,
+                                    PassiveJoint, Segment, Subject, parameter_info)
 from fesloop.schema import Table, invalid, number, parse, read_toml
 
 __all__ = ["load_subject", "parse_subject", "dump_subject", "save_subject", "update_subject_text",
@@ -107,6 +112,18 @@ class SubjectTable(Table):
     passive: PassiveTable
     muscles: MusclesTable
     effects: EffectsTable = EffectsTable()
+    # checked here, not by msgspec: its messages do not name a key of a free-form table
+    uncertainty: dict[str, object] = msgspec.field(default_factory=dict)
+
+    def __post_init__(self):
+        for name, error in self.uncertainty.items():
+            if name not in BASE_PARAMETERS:
+                close = [n for n in BASE_PARAMETERS if n.startswith(name)] or difflib.get_close_matches(name, BASE_PARAMETERS, n=1)
+                hint = f", did you mean {close[0]}?" if close else ""
+                raise invalid(f"uncertainty.{name}", "a base parameter's name, e.g. passive.knee.viscosity, "
+                              f"muscles.knee_extensor.a0, shank.inertia{hint}", name)
+            if isinstance(error, bool) or not isinstance(error, (int, float)) or not error > 0:
+                raise invalid(f"uncertainty.{name}", f"a standard error > 0 ({parameter_info(name).unit})", error)
 
 
 def default_subject_path() -> Path:
@@ -146,7 +163,7 @@ def parse_subject(data: dict, source: str = "<subject>") -> Subject:
         muscles=Muscles(**{m: Muscle(t.natural_frequency, t.delay, t.torque_angle, t.torque_velocity)
                            for m, t in muscles.items()}),
         effects=tuple(effects),
-    )
+    ).with_uncertainty(table.uncertainty)
 
 
 def _number(value: float) -> str:
@@ -178,6 +195,10 @@ def dump_subject(subject: Subject) -> str:
     for effect in subject.effects:
         lines.append(f"[effects.{effect.name}]")
         lines.extend(f"{key} = {_number(value)}" for key, value in effect.params)
+        lines.append("")
+    if subject.uncertainty:
+        lines.append("[uncertainty]  # standard errors (1 SD) of the values above, as fesloop fit estimated them")
+        lines.extend(f'"{name}" = {_number(error)}  # {parameter_info(name).unit}' for name, error in subject.uncertainty)
         lines.append("")
     return "\n".join(lines)
 

@@ -81,7 +81,7 @@ class Engine:
         p, epar = space.vectors(values)
         x0 = LegState(0.0, *trial.start, effect_states=space.rested_state).to_vector()
         states = integrate(p, space.codes, space.par_offsets, space.state_offsets, epar, x0, float(trial.time[0]),
-                           trial.time, trial.time, trial.levels, trial.torques, max_step)
+                           trial.time, trial.time, trial.levels, space.torques(values, trial), max_step)
         return states if full else joint_angles(states)
 
     def run(self, jobs, *, full: bool = False, max_step: float | None = None) -> list[np.ndarray]:

@@ -1,7 +1,8 @@
 """Fitting a `ModelSpace` to trials by simulation error, and its held-out error.
 
 The residual is simulated minus measured hip and knee angle (rad) at every sample of every
-trial, pooled: the quantity the gap is measured in. `fit_space` minimises it with
+trial, pooled: the quantity the gap is measured in. `fit_space` minimises it (with the base
+parameters' prior as penalty rows, `prior_weight`) with
 `scipy.optimize.least_squares` (trust-region reflective, within the parameters' bounds), with a
 forward-difference Jacobian whose columns are simulated together on every core, at the coarser
 JACOBIAN_MAX_STEP wherever that agrees with the fit's own step.
@@ -28,7 +29,7 @@ from fesloop.analysis.discover.space import ModelSpace
 from fesloop.analysis.discover.statistics import effective_samples
 from fesloop.analysis.identify.estimate import covariance_from_jacobian
 
-__all__ = ["Fit", "fit_space", "fit_statistics", "residuals_at", "heldout_residuals"]
+__all__ = ["Fit", "fit_space", "fit_statistics", "prior_weight", "residuals_at", "heldout_residuals"]
 
 JACOBIAN_MAX_STEP = 1e-2
 """RK4 step of a fit's finite differences, s: one step per 10 ms sample, half the cost. The
@@ -157,9 +158,19 @@ def fit_statistics(space, residuals, jac) -> tuple[float, np.ndarray]:
     return effective_n, covariance
 
 
+def prior_weight(residuals: list[np.ndarray]) -> float:
+    """rad: the scale of a prior's rows beside the residual rows, sqrt(SSE / n_eff) at the start:
+    the penalised sum SSE + sum (w z)^2 is then -2 log posterior (up to a constant) with the
+    residual variance SSE/N and the data's information deflated by N / n_eff, as every test
+    here counts it."""
+    stacked = np.vstack(residuals)
+    return float(np.sqrt(np.sum(stacked ** 2) / max(effective_samples(stacked), 1.0)))
+
+
 def fit_space(engine: Engine, space: ModelSpace, trials: list[PreparedTrial], start=None, *,
               max_iterations: int = 30) -> Fit:
-    """Least squares of the simulation error over `trials` from `start` (default: space.start)."""
+    """Least squares of the simulation error over `trials` from `start` (default: space.start),
+    the base parameters held to their prior (`prior`) by one penalty row each."""
     from scipy import optimize
 
     began = time.perf_counter()
@@ -170,38 +181,55 @@ def fit_space(engine: Engine, space: ModelSpace, trials: list[PreparedTrial], st
     evaluations = 0
     cache: dict[bytes, np.ndarray] = {}
     coarse = True  # differences at JACOBIAN_MAX_STEP, until that step disagrees with the fit's own
+    prior_index, prior_sd = space.prior
+    prior_mean = np.array([space.parameters[i].start for i in prior_index])
+    weight = 0.0
 
-    def residual(values):
+    def data_residual(values):
         nonlocal evaluations
+        if values.tobytes() in cache:  # the start, simulated for the prior's weight
+            return cache[values.tobytes()]
         evaluations += 1
         flat = _flat(residuals_at(engine, space, values, trials))
         cache.clear()
         cache[values.tobytes()] = flat
         return flat
 
+    def residual(values):
+        flat = data_residual(values)
+        return np.concatenate([flat, weight * (values[prior_index] - prior_mean) / prior_sd])
+
     def jac(values):
         nonlocal coarse
         base = cache.get(values.tobytes())
         if base is None:
-            base = residual(values)
+            base = data_residual(values)
+        rows = np.zeros((prior_index.size, values.size))
+        rows[np.arange(prior_index.size), prior_index] = weight / prior_sd
         if coarse:
             coarse_base = _flat(residuals_at(engine, space, values, trials, max_step=JACOBIAN_MAX_STEP))
             if np.sqrt(np.mean((coarse_base - base) ** 2)) <= JACOBIAN_TOLERANCE:
-                return jacobian(engine, space, values, trials, coarse_base, max_step=JACOBIAN_MAX_STEP)
+                return np.vstack([jacobian(engine, space, values, trials, coarse_base, max_step=JACOBIAN_MAX_STEP),
+                                  rows])
             coarse = False  # a stiff model here (e.g. strong hysteresis): so it stays
-        return jacobian(engine, space, values, trials, base)
+        return np.vstack([jacobian(engine, space, values, trials, base), rows])
 
+    ends = np.cumsum([0] + [2 * t.samples for t in trials])
     if len(space.parameters):
+        if prior_index.size:
+            first = data_residual(start)
+            weight = prior_weight([first[ends[k]:ends[k + 1]].reshape(-1, 2) for k in range(len(trials))])
         result = optimize.least_squares(residual, start, jac=jac, bounds=(lower, upper), x_scale="jac",
                                         method="trf", xtol=1e-8, ftol=1e-8, gtol=1e-8, max_nfev=max_iterations)
         # trf returns the residual and the Jacobian at result.x (it recomputes the Jacobian after
-        # every accepted step, and a rejected one leaves x where both were taken): no third pass
-        values, flat, jac_final = result.x, result.fun, result.jac
+        # every accepted step, and a rejected one leaves x where both were taken): no third pass;
+        # the prior's rows (the last ones) are not residuals of the data
+        data_rows = ends[-1]
+        values, flat, jac_final = result.x, result.fun[:data_rows], result.jac[:data_rows]
     else:
         values = start
         flat = _flat(residuals_at(engine, space, values, trials))
         jac_final = np.zeros((flat.size, 0))
-    ends = np.cumsum([0] + [2 * t.samples for t in trials])
     residuals = [flat[ends[k]:ends[k + 1]].reshape(-1, 2) for k in range(len(trials))]
     effective_n, covariance = fit_statistics(space, residuals, jac_final)
     return Fit(space=space, values=values, residuals=residuals, jacobian=jac_final, effective_n=effective_n,

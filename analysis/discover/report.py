@@ -45,6 +45,16 @@ def _gap_summary(gaps, attribute: str, rng) -> tuple[float, list[float]]:
     return _deg(np.sqrt(sums.sum() / counts.sum())), [_deg(low), _deg(high)]
 
 
+def _base_priors(fit) -> dict:
+    """Each base parameter of the final fit: its start (the prior's mean), prior SD and value."""
+    out = {}
+    for parameter, value in zip(fit.space.parameters, fit.values):
+        if parameter.prior_sd is not None:
+            out[parameter.name] = {"start": parameter.start, "prior_sd": parameter.prior_sd, "value": float(value),
+                                   "z": (float(value) - parameter.start) / parameter.prior_sd, "unit": parameter.unit}
+    return out
+
+
 def report_dict(discovery: Discovery, *, model_path: str, out_path: str | None, trial_paths: dict[str, str],
                 seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
@@ -71,8 +81,15 @@ def report_dict(discovery: Discovery, *, model_path: str, out_path: str | None, 
         trials.append(entry)
     final = selection.final
     out = {
-        "effect": selection.effects[0] if selection.effects else "none",
+        "effect": discovery.verdict,
+        "effect_is": "the first catalogue effect added; 'none' when the result's residual is consistent with the "
+                     "noise and every base parameter within its prior; 'unexplained' otherwise",
         "effects": list(selection.effects),
+        "noise_test": discovery.noise_check,
+        "prior_violations": discovery.violations or [],
+        "base_priors": _base_priors(final),
+        "unexplained": discovery.residual,
+        "proposed_term": discovery.term,
         "confounded": confounded,
         "gap_before_deg": gap_before, "gap_before_ci95": ci_before,
         "gap_after_deg": gap_after, "gap_after_ci95": ci_after,

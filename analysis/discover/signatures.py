@@ -7,7 +7,10 @@ Signature signals, per joint, from the model's own simulation of each trial:
 - direction_of_motion: tanh(velocity / 0.05 rad/s) (friction and hysteresis switch with it);
 - stretch_velocity: the part of |velocity| above 0.5 rad/s, signed (a stretch reflex fires on it);
 - stimulation_level: flexor minus extensor level (a recruitment curve bends with it);
-- angle: the joint angle (a stiffness error grows with it).
+- angle: the joint angle (a stiffness error grows with it);
+- velocity: the joint velocity (a viscosity error, a velocity-dependent damping);
+- activation: flexor minus extensor activation (a strength error);
+- time: since the trial's start (a slow drift, a fatigue not tied to activation).
 Each correlation comes with its band under no correlation, widened for the autocorrelation of
 both series (`correlation_band`): outside the band is a signature.
 """
@@ -24,7 +27,8 @@ from fesloop.leg.state import activations, joint_angles, joint_velocities
 
 __all__ = ["SIGNATURES", "signature_signals", "residual_signatures", "misfit_segments", "Segment"]
 
-SIGNATURES = ("cumulative_activation", "direction_of_motion", "stretch_velocity", "stimulation_level", "angle")
+SIGNATURES = ("cumulative_activation", "direction_of_motion", "stretch_velocity", "stimulation_level", "angle",
+              "velocity", "activation", "time")
 _LEAK_S = 30.0
 _SMOOTHING_VELOCITY = 0.05
 _STRETCH_THRESHOLD = 0.5
@@ -50,6 +54,9 @@ def signature_signals(states: np.ndarray, time: np.ndarray, levels: np.ndarray, 
         "stretch_velocity": np.sign(velocity) * np.clip(np.abs(velocity) - _STRETCH_THRESHOLD, 0.0, None),
         "stimulation_level": levels[:, flexor] - levels[:, extensor],
         "angle": angle,
+        "velocity": velocity,
+        "activation": activations(states)[:, flexor] - activations(states)[:, extensor],
+        "time": time - time[0],
     }
 
 

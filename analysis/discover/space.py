@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fesloop.analysis.discover.prior import base_prior_sd
 from fesloop.leg.effects import EFFECTS
 from fesloop.leg.parameters import JOINTS, MUSCLES, EffectConfig, ParameterSpace, Subject
 
@@ -56,6 +57,9 @@ class FreeParameter:
     null: float | None = None
     sets: tuple[str, ...] = ()
     scales: bool = False
+    prior_sd: float | None = None
+    """A base parameter's prior: Gaussian about ``start`` with this SD (`prior.base_prior_sd`);
+    None for an effect's parameter (free within its bounds)."""
 
     @property
     def effect(self) -> str | None:
@@ -78,7 +82,8 @@ def _base_parameters(subject: Subject) -> list[FreeParameter]:
                for muscle in MUSCLES]
     params += [FreeParameter(f"base.{segment}_inertia_scale", "-", 1.0, 0.5, 2.0, sets=(f"{segment}.inertia",),
                              scales=True) for segment in ("thigh", "shank")]
-    return params
+    return [dataclasses.replace(p, prior_sd=base_prior_sd(subject, p.name, p.sets, p.scales, p.start))
+            for p in params]
 
 
 def effect_parameters(name: str, start_fraction: float = 0.5) -> list[FreeParameter]:
@@ -128,12 +133,28 @@ class ModelSpace:
         self.rested_state = arrays.rested_state
 
     @property
+    def has_base(self) -> bool:
+        """Whether the base parameters are free (refit_base)."""
+        return any(p.name.startswith("base.") for p in self.parameters)
+
+    @property
     def names(self) -> tuple[str, ...]:
         return tuple(p.name for p in self.parameters)
 
     @property
     def lower(self) -> np.ndarray:
         return np.array([p.lower for p in self.parameters])
+
+    @property
+    def prior(self) -> tuple[np.ndarray, np.ndarray]:
+        """(indices, SDs) of the parameters with a prior (the base ones; about their start)."""
+        index = [i for i, p in enumerate(self.parameters) if p.prior_sd is not None]
+        return np.array(index, dtype=np.int64), np.array([self.parameters[i].prior_sd for i in index])
+
+    def torques(self, values, trial) -> np.ndarray:
+        """The external torques (n, 2) (hip flexion, knee extension), N m, a simulation of
+        `trial` at `values` is driven by: the trial's own (a proposed term adds to them)."""
+        return trial.torques
 
     @property
     def upper(self) -> np.ndarray:

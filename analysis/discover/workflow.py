@@ -7,6 +7,10 @@
    model as given and of the result, with bootstrap intervals; held-out trials (given with
    `holdout`) are simulated but never fitted. The result model equals the given one when
    nothing is found.
+6. Judge (`verdict`): is the result's residual the measurement noise, did a base parameter
+   leave its prior (`prior`)? When nothing was named and either holds, the residual is
+   described (where, against which signals, how far above the noise) and a term is proposed
+   from the data (`term`). The verdict: the effect named, `none` or `unexplained`.
 """
 
 from __future__ import annotations
@@ -17,8 +21,13 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from fesloop.analysis.discover import prior
 from fesloop.analysis.discover.engine import Engine, PreparedTrial, prepare
-from fesloop.analysis.discover.selection import ALPHA, Selection, select
+from fesloop.analysis.discover.fit import Fit, fit_space, heldout_residuals
+from fesloop.analysis.discover.selection import ALPHA, MIN_HELDOUT_GAIN, Selection, select
+from fesloop.analysis.discover.statistics import likelihood_ratio_test
+from fesloop.analysis.discover.term import TermSpace, equation, propose_terms
+from fesloop.analysis.discover.verdict import noise_test, verdict
 from fesloop.analysis.discover.signatures import (misfit_segments, pooled_noise, residual_signatures,
                                                   signature_signals)
 from fesloop.analysis.discover.space import CANDIDATES, ModelSpace
@@ -57,6 +66,13 @@ class Discovery:
     seconds: float
     simulations: int
     simulated_seconds: float
+    verdict: str = "none"
+    noise_check: dict | None = None
+    violations: list[dict] | None = None
+    residual: dict | None = None
+    """Where the result's residual is above the noise (`verdict` unexplained): per trial and
+    joint, its segments, its correlations with the signature signals."""
+    term: dict | None = None
 
     @property
     def effects(self) -> tuple[str, ...]:
@@ -107,6 +123,83 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
     signals = [[signature_signals(s, t.time, t.levels, joint) for joint in (0, 1)] for s, t in zip(states[:len(fit_trials)], fit_trials)]
     signatures = residual_signatures([g.refit for g in gaps[:len(fit_trials)]], signals)
     segments = {g.trial.name: misfit_segments(g.trial.time, g.refit, noise) for g in gaps}
+    fitted_gaps = gaps[:len(fit_trials)]
+    check = noise_test([g.trial.name for g in fitted_gaps], [g.after for g in fitted_gaps], noise)
+    violations = prior.violations(final.space, final.values)
+    answer = verdict(selection.effects, check["consistent"], violations)
+    residual = term = None
+    if answer == "unexplained":
+        progress("unexplained: describing the residual and proposing a term from the data")
+        with Engine(workers) as engine:
+            after_states = engine.run(((ModelSpace(result, (), refit_base=False), np.zeros(0), t) for t in fit_trials),
+                                      full=True)
+            residual = _describe_residual(fitted_gaps, after_states, fit_trials, noise, check)
+            term = _propose(engine, model, final, fit_trials, violations, alpha, progress)
+            simulations += engine.simulations
+            simulated_seconds += engine.simulated_seconds
     return Discovery(model=model, result=result, selection=selection, gaps=gaps, noise_deg=float(np.degrees(noise)),
                      signatures=signatures, segments=segments, seconds=time.perf_counter() - began,
-                     simulations=simulations, simulated_seconds=simulated_seconds)
+                     simulations=simulations, simulated_seconds=simulated_seconds, verdict=answer,
+                     noise_check=check, violations=violations, residual=residual, term=term)
+
+
+def _describe_residual(gaps, states, trials, noise: float, check: dict) -> dict:
+    """Where the result's residual is: trials and joints above the noise, its segments, and the
+    signals it correlates with (from the result's own simulation)."""
+    signals = [[signature_signals(s, t.time, t.levels, joint) for joint in (0, 1)] for s, t in zip(states, trials)]
+    correlations = residual_signatures([g.after for g in gaps], signals)
+    above = [e for e in check["per_trial"] if e["whiteness_p"] < check["level"] / 2 or e["ratio_to_noise"] > 1.1]
+    return {"trials_and_joints_above_noise": sorted(above, key=lambda e: -e["excess_rms_deg"]),
+            "segments": {g.trial.name: [vars(s) for s in misfit_segments(g.trial.time, g.after, noise)] for g in gaps},
+            "correlations": sorted((c for c in correlations if c["signature"]), key=lambda c: -abs(c["correlation"])),
+            "excess_rms_deg": check["excess_rms_deg"], "ratio_to_noise": float(np.sqrt(check["variance_ratio"]))}
+
+
+def _propose(engine: Engine, model: Subject, final: Fit, trials, violations, alpha: float, progress) -> dict:
+    """A term from the data (`term`), refitted by simulation and tested as a candidate effect is."""
+    space = final.space
+    reset = np.array(final.values, dtype=float)
+    for violation in violations:  # the parameter that absorbed the effect goes back to its prior
+        i = space.index(violation["parameter"])
+        reset[i] = space.parameters[i].start
+    states = engine.run(((space, reset, t) for t in trials), full=True)
+    terms, found = propose_terms(engine, model, space, reset, trials, states)
+    out = {"regression": found["regression"], "reset_to_prior": [v["parameter"] for v in violations],
+           "equation_regression": equation(terms), "terms": [], "passes": False, "reasons": []}
+    if not terms:
+        out["reasons"] = ["the sparse regression keeps no feature (none predicts the residual of a trial "
+                          "from the others better than zero)"]
+        return out
+    progress(f"term: {len(terms)} features ({', '.join(t.parameter for t in terms)}), refitted by simulation")
+    term_space = TermSpace(model, space.effects, terms, found["features"], refit_base=space.has_base)
+    start = term_space.start_from({**dict(zip(space.names, reset))})
+    fit = fit_space(engine, term_space, trials, start)
+    statistic, p_value = likelihood_ratio_test(final.sse, fit.sse, fit.effective_n, 0, len(terms))
+    fit.heldout = heldout_residuals(engine, fit, trials, term_space.without_terms(term_space.start_from(final.as_dict())))
+    gain = 1.0 - fit.heldout_sse / final.heldout_sse
+    intervals = fit.intervals()
+    values = fit.as_dict()
+    first = len(term_space.parameters) - len(terms)
+    for k, term in enumerate(terms):
+        low, high = intervals[first + k]
+        out["terms"].append({"joint": term.joint, "feature": term.feature, "unit": term.unit,
+                             "coefficient_regression": term.coefficient, "coefficient": values[term.parameter],
+                             "ci95": [float(low), float(high)]})
+    identifiable = all(not (t["ci95"][0] <= 0.0 <= t["ci95"][1]) for t in out["terms"])
+    reasons = []
+    if not p_value < alpha:
+        reasons.append(f"not significant (p = {p_value:.2g}, needed < {alpha:.2g})")
+    if not identifiable:
+        reasons.append("not identifiable (a coefficient's 95 % interval includes 0)")
+    if not gain >= MIN_HELDOUT_GAIN:
+        reasons.append(f"held-out error down by {100 * gain:.1f} %, needed {100 * MIN_HELDOUT_GAIN:.0f} %")
+    check = noise_test([t.name for t in trials], fit.residuals, pooled_noise(fit.residuals))
+    out.update({"equation": equation(terms, values), "lr_statistic": statistic, "p_value": p_value,
+                "heldout_gain": gain, "heldout_rms_deg": fit.heldout_rms_deg, "fit_rms_deg": fit.rms_deg,
+                "identifiable": identifiable, "passes": not reasons, "reasons": reasons,
+                "violations_with_term": prior.violations(term_space, fit.values),
+                "residual_consistent_with_noise": check["consistent"], "excess_rms_deg": check["excess_rms_deg"],
+                "base_with_term": {n: v for n, v in values.items() if n.startswith("base.")},
+                "note": "features evaluated along the measured (filtered) trajectory, entering the simulation as a "
+                        "torque input; not written into the model file (it has no form for a free term)"})
+    return out

@@ -42,7 +42,7 @@ import numpy as np
 
 from fesloop.analysis.identify import joint as joint_model
 from fesloop.analysis.identify.data import require_increasing, require_radians, require_rows, require_span
-from fesloop.analysis.identify.estimate import Estimate, fit_least_squares, make_estimate
+from fesloop.analysis.identify.estimate import Estimate, fit_least_squares, make_estimate, standard_errors
 from fesloop.errors import UserError
 from fesloop.leg.csvfile import read_columns
 from fesloop.leg.parameters import Subject
@@ -273,7 +273,8 @@ def fit_drop(subject: Subject, joint: str, time, angle, *, other_angle: float = 
     effective = effective_parameters(second_order, subject, joint, other_angle, assume)
     model, simulated = fit_drop_model(subject, joint, time, angle, free=free, other_angle=other_angle,
                                       second_order=second_order)
-    fitted = joint_model.with_parameters(subject, joint, {n: model[n] for n in free})
+    fitted = joint_model.with_parameters(subject, joint, {n: model[n] for n in free}).with_uncertainty(
+        standard_errors(model, {n: joint_model.space(joint, (n,)).names[0] for n in free}))
     return DropFit(joint=joint, other_angle=float(other_angle), time=time, angle=angle, second_order=second_order,
                    response=second_order_response(time, *second_order.values), effective=effective,
                    assumption=assume, model=model, simulated=simulated, subject=fitted,

@@ -19,7 +19,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["Estimate", "fit_least_squares", "make_estimate", "covariance_from_jacobian", "COLLINEAR"]
+__all__ = ["Estimate", "fit_least_squares", "make_estimate", "covariance_from_jacobian", "standard_errors",
+           "COLLINEAR"]
 
 COLLINEAR = 0.95
 """|correlation| above which two parameters are reported as nearly collinear."""
@@ -105,6 +106,19 @@ class Estimate:
             "collinear": [{"a": a, "b": b, "r": r} for a, b, r in self.collinear()],
             "undetermined": self.undetermined(),
         }
+
+
+def standard_errors(estimate: Estimate, subject_names: dict[str, str]) -> dict[str, float | None]:
+    """The standard errors a subject file keeps (`Subject.with_uncertainty`): estimate name ->
+    subject parameter name in `subject_names`. None where the data did not determine a value or
+    it sits on a bound (its interval is then unreliable): the refitted value has no identified
+    error, and an old one no longer applies."""
+    out = {}
+    for name, subject_name in subject_names.items():
+        i = estimate.index(name)
+        error = float(estimate.stderr[i])
+        out[subject_name] = error if np.isfinite(error) and error > 0.0 and not estimate.at_bound[i] else None
+    return out
 
 
 def covariance_from_jacobian(jacobian: np.ndarray, residuals: np.ndarray, n_params: int | None = None):

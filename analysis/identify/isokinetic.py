@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fesloop.analysis.identify.data import require_radians, require_rows
-from fesloop.analysis.identify.estimate import Estimate, fit_least_squares, make_estimate
+from fesloop.analysis.identify.estimate import Estimate, fit_least_squares, make_estimate, standard_errors
 from fesloop.errors import UserError
 from fesloop.leg import equations as eq
 from fesloop.leg.csvfile import read_columns
@@ -242,6 +242,12 @@ def fit_isokinetic(subject: Subject, muscle: str, angle, velocity, torque, level
     old = subject.muscles.muscle(muscle)
     new = dataclasses.replace(old, torque_angle=tuple(float(x) for x in a), torque_velocity=(float(b1), float(b2)))
     fitted = dataclasses.replace(subject, muscles=dataclasses.replace(subject.muscles, **{muscle: new}))
+    errors = standard_errors(torque_angle, {a: f"muscles.{muscle}.{a}" for a in ("a0", "a1", "a2")})
+    errors.update(standard_errors(torque_velocity, {b: f"muscles.{muscle}.{b}"
+                                                    for b in (("b1", "b2") if b2_fitted else ("b1",))}))
+    if not b2_fitted:
+        errors[f"muscles.{muscle}.b2"] = None
+    fitted = fitted.with_uncertainty(errors)
     changed = [f"muscles.{muscle}.torque_angle", f"muscles.{muscle}.torque_velocity"]
     return IsokineticFit(muscle=muscle, torque_angle=torque_angle, torque_velocity=torque_velocity,
                          b2_fitted=b2_fitted, subject=fitted, angle=angle, velocity=velocity, torque=torque,

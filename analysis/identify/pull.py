@@ -34,7 +34,7 @@ import numpy as np
 
 from fesloop.analysis.identify import joint as joint_model
 from fesloop.analysis.identify.data import require_radians, require_rows, require_span
-from fesloop.analysis.identify.estimate import Estimate, fit_least_squares
+from fesloop.analysis.identify.estimate import Estimate, fit_least_squares, standard_errors
 from fesloop.errors import UserError
 from fesloop.leg.csvfile import read_columns
 from fesloop.leg.parameters import Subject
@@ -162,7 +162,10 @@ def fit_pull(subject: Subject, joint: str, angle, torque, velocity=None, *, othe
     values = dict(zip(NAMES, best.values))
     if viscosity is not None:
         values["viscosity"] = float(viscosity)
-    fitted = joint_model.with_parameters(subject, joint, values)
+    errors = standard_errors(best, {name: f"passive.{joint}.{name}" for name in NAMES})
+    if viscosity is not None:
+        errors[f"passive.{joint}.viscosity"] = None  # given, not estimated: no identified error
+    fitted = joint_model.with_parameters(subject, joint, values).with_uncertainty(errors)
     k = fitted.passive.joint(joint).viscosity
     return PullFit(joint=joint, estimate=best, subject=fitted, angle=angle, torque=torque, elastic=elastic,
                    other_angle=float(other_angle), viscosity=float(k),

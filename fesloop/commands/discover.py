@@ -121,16 +121,47 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _print_summary(report: dict, discovery, report_path: Path) -> None:
-    effects = report["effects"]
-    print(f"discover: {', '.join(effects) if effects else 'no missing effect found (none)'}"
-          f" in {discovery.seconds:.1f} s")
+    effects, verdict, check = report["effects"], report["effect"], report["noise_test"]
+    noise = (f"residual {'consistent' if check['consistent'] else 'NOT consistent'} with the noise "
+             f"({check['noise_deg']:.2f} deg): RMS {check['rms_deg']:.2f} deg, {check['excess_rms_deg']:.2f} deg above it; "
+             f"variance p = {check['variance_p']:.2g}, whiteness p = {check['whiteness_p']:.2g}, each needed >= "
+             f"{check['level'] / 2:g}")
+    if effects:
+        headline = f"{', '.join(effects)} (named)"
+    elif verdict == "none":
+        headline = "none: no missing effect; the result explains the trials down to the noise"
+    else:
+        headline = "unexplained: no catalogue effect explains the trials, and the model does not fit them"
+    print(f"discover: {headline} in {discovery.seconds:.1f} s")
+    print(f"  {noise}")
+    for v in report["prior_violations"]:
+        print(f"  prior violated: {v['parameter']} = {v['value']:.3g} {v['unit']} ({v['ratio_to_start']:.2g}x its "
+              f"start {v['start']:.3g}, {v['z']:+.1f} prior SDs): evidence of a missing {v['mimics']}"
+              + (f" ({', '.join(v['effects'])} in the catalogue)" if v["effects"] else ""))
+    unexplained = report.get("unexplained")
+    if unexplained:
+        worst = unexplained["trials_and_joints_above_noise"][:4]
+        if worst:
+            print("  where: " + "; ".join(f"{e['trial']} {e['joint']} {e['excess_rms_deg']:.2f} deg above the noise"
+                                          for e in worst))
+        signals = unexplained["correlations"][:4]
+        if signals:
+            print("  correlates with: " + ", ".join(f"{c['joint']} {c['signal']} (r = {c['correlation']:+.2f})"
+                                                    for c in signals))
+    term = report.get("proposed_term")
+    if term:
+        equations = term.get("equation") or term.get("equation_regression") or {}
+        for joint, text in equations.items():
+            print(f"  proposed term at the {joint}: {text}")
+        state = "passes the held-out test" if term["passes"] else "; ".join(term["reasons"])
+        print(f"  proposed term: {state} (not written into {report['out']}: a new effect needs its own form)")
     for round_ in report["rounds"]:
         print(f"  round {round_['index']}: {round_['winner'] or 'nothing added'}"
               + (f" ({round_['note']})" if round_["note"] else ""))
     print("  candidates (held-out RMS deg, lower is better):")
     for c in report["candidates"]:
-        verdict = "PASS" if c["passes"] else "; ".join(c["reasons"])
-        print(f"    round {c['round']} {c['name']:<26} {c['score']:.3f}  {verdict}")
+        verdict_text = "PASS" if c["passes"] else "; ".join(c["reasons"])
+        print(f"    round {c['round']} {c['name']:<26} {c['score']:.3f}  {verdict_text}")
     for pair in report["confounded"]:
         print(f"  confounded: {' and '.join(pair)} (these trials cannot tell them apart)")
     print(f"  gap (RMS deg, hip+knee): before {report['gap_before_deg']:.2f} "
