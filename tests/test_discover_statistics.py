@@ -84,3 +84,68 @@ def test_the_correlation_band_holds_its_level_for_autocorrelated_series():
         flagged_white += abs(r) > 1.96 / np.sqrt(2000)
     assert flagged / pairs <= 0.12
     assert flagged_white / pairs >= 0.4
+
+
+def test_the_noise_test_holds_its_level_on_white_noise_and_sees_a_smooth_error_of_a_fifth_of_it():
+    """The residual-vs-noise test of the verdict: 200 residuals of white noise alone (5 trials
+    of 20 s, hip and knee) are called consistent at about its level (0.01); a slow error of
+    0.1 deg RMS (a fifth of the 0.5 deg noise) is seen every time."""
+    from fesloop.analysis.discover.statistics import noise_level
+    from fesloop.analysis.discover.verdict import noise_test
+
+    rng = np.random.default_rng(6)
+    t = np.arange(0.0, 20.0, 0.01)
+    sigma = np.radians(0.5)
+    names = [f"trial_{k}" for k in range(5)]
+    rejected = missed = 0
+    draws = 200
+    for _ in range(draws):
+        noise = [sigma * rng.standard_normal((t.size, 2)) for _ in names]
+        rejected += not noise_test(names, noise, noise_level(np.vstack(noise)))["consistent"]
+    for _ in range(20):
+        slow = np.radians(0.1) * np.sqrt(2) * np.sin(2 * np.pi * 0.3 * t + rng.uniform(0, 6))[:, None]
+        residuals = [sigma * rng.standard_normal((t.size, 2)) + slow for _ in names]
+        check = noise_test(names, residuals, noise_level(np.vstack(residuals)))
+        missed += check["consistent"]
+    assert rejected / draws <= 0.03, rejected
+    assert missed == 0
+    assert check["excess_rms_deg"] < 0.2 and check["per_trial"][0]["trial"] == "trial_0"
+
+
+def test_sequentially_thresholded_least_squares_finds_the_few_features_of_a_sparse_law():
+    """y = -2.5 tanh(v / 0.05) + 0.8 v|v| + noise among ten candidate features, several of them
+    correlated with the true ones: the leave-one-group-out threshold keeps exactly the two."""
+    from fesloop.analysis.discover.sparse import sparse_fit, stlsq
+
+    rng = np.random.default_rng(7)
+    n, groups = 6000, np.repeat(np.arange(6), 1000)
+    v = np.sin(np.linspace(0, 60, n)) * 2.0 + 0.1 * rng.standard_normal(n)
+    angle = np.cumsum(v) * 0.01
+    X = np.column_stack([np.ones(n), angle, v, np.tanh(v / 0.05), v * np.abs(v), angle ** 2,
+                         rng.standard_normal(n), np.sin(angle), v ** 3, np.cos(angle)])
+    y = -2.5 * X[:, 3] + 0.8 * X[:, 4] + 1.0 * rng.standard_normal(n)
+    fit = sparse_fit(X, y, groups)
+    assert list(fit.support) == [3, 4], fit.coefficients
+    assert fit.coefficients[3] == pytest.approx(-2.5, rel=0.05) and fit.coefficients[4] == pytest.approx(0.8, rel=0.1)
+    assert fit.cv_rms == pytest.approx(1.0, rel=0.05) and fit.null_cv_rms > 1.5  # down to the noise
+    assert np.count_nonzero(stlsq(X, y, threshold=1e9)) == 0  # above every coefficient: nothing kept
+    # pure noise: nothing predicts a group from the others
+    assert sparse_fit(X, rng.standard_normal(n), groups).support.size == 0
+
+
+def test_a_base_parameters_prior_comes_from_the_subject_files_uncertainty_or_the_stated_default():
+    from fesloop.analysis.discover.prior import DEFAULT_RELATIVE_SD
+    from fesloop.analysis.discover.space import ModelSpace
+    from fesloop.leg import load_subject
+
+    plain = load_subject("default")
+    known = plain.with_uncertainty({"passive.knee.viscosity": 0.02, "muscles.knee_extensor.a0": 3.0,
+                                    "muscles.knee_extensor.a1": 4.0})
+    priors = {p.name: p.prior_sd for p in ModelSpace(known).parameters}
+    defaults = {p.name: p.prior_sd for p in ModelSpace(plain).parameters}
+    assert priors["base.knee_viscosity"] == 0.02
+    assert defaults["base.knee_viscosity"] == pytest.approx(DEFAULT_RELATIVE_SD["viscosity"] * 0.3)
+    # a strength scale s on a0 = 30 +- 3 and a1 = 40 +- 4 N m: each says s = 1 +- 0.1; together 0.1 / sqrt(2)
+    assert priors["base.knee_extensor_strength_scale"] == pytest.approx(0.1 / np.sqrt(2))
+    assert priors["base.hip_flexor_strength_scale"] == DEFAULT_RELATIVE_SD["strength_scale"]
+    assert all(p.prior_sd is None for p in ModelSpace(plain, ("fatigue",)).parameters if p.effect == "fatigue")

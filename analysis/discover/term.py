@@ -179,23 +179,25 @@ class TermSpace(ModelSpace):
         return out
 
 
-def propose_terms(engine, subject, space: ModelSpace, values, trials, states) -> tuple[list[Term], dict]:
+def propose_terms(engine, subject, space: ModelSpace, values, trials, states, terms=()) -> tuple[list[Term], dict]:
     """The sparse regression (steps 1-3 of the module) of the residual of the model `space` at
-    `values`, whose simulation of each of `trials` (PreparedTrial) gave `states`: the terms and
-    what they explain (RMS of the residual, deg, and of its leave-one-trial-out prediction with
-    and without them), with every trial's features (for `TermSpace`)."""
+    `values` with `terms` (Terms at their coefficients) added, whose simulation of each of
+    `trials` (PreparedTrial) gave `states`: the new terms and what they explain (RMS of the
+    residual, deg, and of its leave-one-trial-out prediction with and without them), with every
+    trial's features (for `TermSpace`)."""
     from fesloop.analysis.discover.fit import residuals_at
 
     features = {t.name: library(subject, t, s, measured_motion(t.time, t.measured)) for t, s in zip(trials, states)}
+    have = {t.parameter for t in terms}
     probes, scales = [], []
     for joint in JOINTS:
         stacked = np.vstack([features[t.name][joint] for t in trials])
         for i, (name, _, _) in enumerate(FEATURES):
-            if np.std(stacked[:, i]) > 0.0:
+            if np.std(stacked[:, i]) > 0.0 and f"term.{joint}.{name}" not in have:
                 probes.append(Term(joint, name, 1.0))
                 scales.append(float(np.std(stacked[:, i])))
-    full = TermSpace(space.subject, space.effects, probes, features, refit_base=space.has_base)
-    values = np.asarray(values, dtype=float)
+    full = TermSpace(space.subject, space.effects, tuple(terms) + tuple(probes), features, refit_base=space.has_base)
+    values = np.concatenate([np.asarray(values, dtype=float), [t.coefficient for t in terms]])
     at = np.concatenate([values, np.zeros(len(probes))])
     base = np.concatenate([r.ravel() for r in residuals_at(engine, full, at, trials)])
     steps = _PROBE_NM / np.array(scales)
@@ -211,7 +213,7 @@ def propose_terms(engine, subject, space: ModelSpace, values, trials, states) ->
         moved = np.concatenate([(s - t.measured).ravel() for s, t in zip(runs, trials)])
         columns.append((moved - base) / steps[k])
     groups = np.concatenate([np.full(2 * t.samples, k) for k, t in enumerate(trials)])
-    fit = sparse_fit(np.column_stack(columns), -base, groups, max_terms=MAX_TERMS)
+    fit = sparse_fit(np.column_stack(columns), -base, groups, max_terms=MAX_TERMS - len(terms))
     terms = [Term(probes[i].joint, probes[i].feature, float(fit.coefficients[i])) for i in fit.support]
     summary = {"residual_rms_deg": math.degrees(float(np.sqrt(np.mean(base ** 2)))),
                "heldout_rms_deg": math.degrees(fit.cv_rms), "heldout_rms_without_deg": math.degrees(fit.null_cv_rms),

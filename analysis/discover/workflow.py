@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -36,7 +37,11 @@ from fesloop.leg.simulation import DEFAULT_MAX_STEP
 from fesloop.leg.state import joint_angles
 from fesloop.leg.trial import Trial
 
-__all__ = ["Discovery", "TrialGap", "discover"]
+__all__ = ["Discovery", "TrialGap", "discover", "TERM_ROUNDS"]
+
+TERM_ROUNDS = 2
+"""Sparse regressions for a proposed term: the second on what the first term leaves (a friction
+at the hip hides a smaller one at the knee until the hip's is in the model)."""
 
 
 @dataclass
@@ -124,7 +129,10 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
     signatures = residual_signatures([g.refit for g in gaps[:len(fit_trials)]], signals)
     segments = {g.trial.name: misfit_segments(g.trial.time, g.refit, noise) for g in gaps}
     fitted_gaps = gaps[:len(fit_trials)]
-    check = noise_test([g.trial.name for g in fitted_gaps], [g.after for g in fitted_gaps], noise)
+    with Engine(workers, max_step=DEFAULT_MAX_STEP) as accurate:
+        judged = start_corrected(accurate, ModelSpace(result, (), refit_base=False), np.zeros(0), fit_trials,
+                                 [g.after for g in fitted_gaps])
+    check = noise_test([g.trial.name for g in fitted_gaps], judged, noise)
     violations = prior.violations(final.space, final.values)
     answer = verdict(selection.effects, check["consistent"], violations)
     residual = term = None
@@ -143,6 +151,32 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
                      noise_check=check, violations=violations, residual=residual, term=term)
 
 
+START_PROBE = (1e-3, 1e-3, 1e-2, 1e-2)  # rad, rad, rad/s, rad/s: the start state's finite differences
+
+
+def start_corrected(engine: Engine, space, values, trials: list[PreparedTrial], residuals) -> list[np.ndarray]:
+    """The residuals (per trial (n, 2) rad) less their part a different start state would explain:
+    a trial starts from its first measured sample, noise and all (0.5 deg of it, a slow decaying
+    error through a whole drop), so the start (angles and velocities) is a nuisance of each trial,
+    removed by one linear least-squares step on the simulated sensitivities (4 per trial)."""
+    jobs = []
+    for trial in trials:
+        for k, step in enumerate(START_PROBE):
+            start = trial.start.copy()
+            start[k] += step
+            jobs.append((space, values, dataclasses.replace(trial, start=start)))
+    moved = engine.run(jobs)
+    base = engine.run((space, values, t) for t in trials)
+    out = []
+    for i, (trial, r) in enumerate(zip(trials, residuals)):
+        columns = np.column_stack([((moved[4 * i + k] - base[i]) / step).ravel() for k, step in enumerate(START_PROBE)])
+        flat = r.ravel()
+        ok = np.all(np.isfinite(columns), axis=1)
+        c = np.linalg.lstsq(columns[ok], -flat[ok], rcond=None)[0]
+        out.append((flat + np.where(ok[:, None], columns, 0.0) @ c).reshape(r.shape))
+    return out
+
+
 def _describe_residual(gaps, states, trials, noise: float, check: dict) -> dict:
     """Where the result's residual is: trials and joints above the noise, its segments, and the
     signals it correlates with (from the result's own simulation)."""
@@ -156,35 +190,51 @@ def _describe_residual(gaps, states, trials, noise: float, check: dict) -> dict:
 
 
 def _propose(engine: Engine, model: Subject, final: Fit, trials, violations, alpha: float, progress) -> dict:
-    """A term from the data (`term`), refitted by simulation and tested as a candidate effect is."""
+    """A term from the data (`term`), refitted by simulation and tested as a candidate effect is.
+    Up to `TERM_ROUNDS` regressions: a second one on the residual the first term leaves."""
     space = final.space
-    reset = np.array(final.values, dtype=float)
-    for violation in violations:  # the parameter that absorbed the effect goes back to its prior
-        i = space.index(violation["parameter"])
-        reset[i] = space.parameters[i].start
-    states = engine.run(((space, reset, t) for t in trials), full=True)
-    terms, found = propose_terms(engine, model, space, reset, trials, states)
-    out = {"regression": found["regression"], "reset_to_prior": [v["parameter"] for v in violations],
-           "equation_regression": equation(terms), "terms": [], "passes": False, "reasons": []}
-    if not terms:
+    values = np.array(final.values, dtype=float)
+    reset = [v["parameter"] for v in violations]
+    out = {"reset_to_prior": reset, "terms": [], "passes": False, "reasons": [], "regression": []}
+    terms: list = []
+    fit = term_space = None
+    for round_ in range(TERM_ROUNDS):
+        for name in reset:  # a parameter that absorbed the effect goes back to its prior
+            values[space.index(name)] = space.parameters[space.index(name)].start
+        at = np.concatenate([values, [t.coefficient for t in terms]])
+        simulate_in = TermSpace(model, space.effects, terms, found["features"], refit_base=space.has_base) \
+            if terms else space
+        states = engine.run(((simulate_in, at, t) for t in trials), full=True)
+        new, found = propose_terms(engine, model, space, values, trials, states, terms)
+        out["regression"].append(found["regression"])
+        if not new:
+            break
+        terms = terms + new
+        out["equation_regression"] = equation(terms)
+        progress(f"term: {', '.join(t.parameter for t in terms)}, refitted by simulation")
+        term_space = TermSpace(model, space.effects, terms, found["features"], refit_base=space.has_base)
+        fit = fit_space(engine, term_space, trials, term_space.start_from(dict(zip(space.names, values))))
+        judged = start_corrected(engine, term_space, fit.values, trials, fit.residuals)
+        if noise_test([t.name for t in trials], judged, pooled_noise(fit.residuals))["consistent"]:
+            break
+        fitted = fit.as_dict()
+        values = np.array([fitted[n] for n in space.names])
+        terms = [dataclasses.replace(t, coefficient=fitted[t.parameter]) for t in terms]
+        reset = [v["parameter"] for v in prior.violations(term_space, fit.values)]
+    if fit is None:
         out["reasons"] = ["the sparse regression keeps no feature (none predicts the residual of a trial "
                           "from the others better than zero)"]
         return out
-    progress(f"term: {len(terms)} features ({', '.join(t.parameter for t in terms)}), refitted by simulation")
-    term_space = TermSpace(model, space.effects, terms, found["features"], refit_base=space.has_base)
-    start = term_space.start_from({**dict(zip(space.names, reset))})
-    fit = fit_space(engine, term_space, trials, start)
     statistic, p_value = likelihood_ratio_test(final.sse, fit.sse, fit.effective_n, 0, len(terms))
     fit.heldout = heldout_residuals(engine, fit, trials, term_space.without_terms(term_space.start_from(final.as_dict())))
     gain = 1.0 - fit.heldout_sse / final.heldout_sse
     intervals = fit.intervals()
-    values = fit.as_dict()
+    fitted = fit.as_dict()
     first = len(term_space.parameters) - len(terms)
     for k, term in enumerate(terms):
         low, high = intervals[first + k]
         out["terms"].append({"joint": term.joint, "feature": term.feature, "unit": term.unit,
-                             "coefficient_regression": term.coefficient, "coefficient": values[term.parameter],
-                             "ci95": [float(low), float(high)]})
+                             "coefficient": fitted[term.parameter], "ci95": [float(low), float(high)]})
     identifiable = all(not (t["ci95"][0] <= 0.0 <= t["ci95"][1]) for t in out["terms"])
     reasons = []
     if not p_value < alpha:
@@ -193,13 +243,14 @@ def _propose(engine: Engine, model: Subject, final: Fit, trials, violations, alp
         reasons.append("not identifiable (a coefficient's 95 % interval includes 0)")
     if not gain >= MIN_HELDOUT_GAIN:
         reasons.append(f"held-out error down by {100 * gain:.1f} %, needed {100 * MIN_HELDOUT_GAIN:.0f} %")
-    check = noise_test([t.name for t in trials], fit.residuals, pooled_noise(fit.residuals))
-    out.update({"equation": equation(terms, values), "lr_statistic": statistic, "p_value": p_value,
+    check = noise_test([t.name for t in trials], start_corrected(engine, term_space, fit.values, trials, fit.residuals),
+                       pooled_noise(fit.residuals))
+    out.update({"equation": equation(terms, fitted), "lr_statistic": statistic, "p_value": p_value,
                 "heldout_gain": gain, "heldout_rms_deg": fit.heldout_rms_deg, "fit_rms_deg": fit.rms_deg,
                 "identifiable": identifiable, "passes": not reasons, "reasons": reasons,
                 "violations_with_term": prior.violations(term_space, fit.values),
                 "residual_consistent_with_noise": check["consistent"], "excess_rms_deg": check["excess_rms_deg"],
-                "base_with_term": {n: v for n, v in values.items() if n.startswith("base.")},
+                "base_with_term": {n: v for n, v in fitted.items() if n.startswith("base.")},
                 "note": "features evaluated along the measured (filtered) trajectory, entering the simulation as a "
                         "torque input; not written into the model file (it has no form for a free term)"})
     return out
