@@ -14,6 +14,7 @@ and both pairs named with the held-out gap halved); the tests keep representativ
 from __future__ import annotations
 
 import json
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -130,6 +131,10 @@ def test_no_hidden_effect_gives_none_and_leaves_the_model_as_it_was(tmp_path):
     discovery, _ = _discover("none", 100, tmp_path)
     assert discovery.effects == (), [(r.winner, r.note) for r in discovery.selection.rounds]
     assert dump_subject(discovery.result) == dump_subject(load_subject("default"))
+    # none, and why: the residual is the noise and no base parameter left its prior
+    assert discovery.verdict == "none", (discovery.noise_check, discovery.violations)
+    assert discovery.noise_check["consistent"] and discovery.noise_check["excess_rms_deg"] < 0.1
+    assert discovery.violations == [] and discovery.term is None
 
 
 @pytest.mark.parametrize("pair", [("fatigue", "joint_friction")])  # the other pair: --sweep pairs
@@ -137,6 +142,48 @@ def test_two_hidden_effects_are_both_found(pair, tmp_path):
     discovery, heldout = _discover(pair, 3, tmp_path)
     assert set(discovery.effects) == set(pair), [(r.winner, r.note) for r in discovery.selection.rounds]
     assert _gap_deg(discovery.result, heldout) <= 0.5 * _gap_deg(discovery.model, heldout)
+
+
+# the fit trials of the absorbed-friction case: the drops and the hip bursts, 70 s of the 230
+ABSORBED_TRIALS = ("fit_01_drop", "fit_02_drop", "fit_03_drop", "fit_04_knee_drop", "fit_08_hip_bursts")
+
+
+def test_a_velocity_dependent_effect_the_base_refit_absorbs_is_unexplained_never_none(tmp_path, repo):
+    """The overclaim of issue 13: a friction hidden in the trials and no candidate for it (here
+    only fatigue is a candidate). The base refit absorbs it into a viscosity (the hip's, 3.7x
+    its start here), no candidate passes, and discover once answered "none". Now: the residual
+    fails the noise test, the viscosity's prior violation is reported as a velocity-dependent
+    torque's evidence, and a term proposed from the data (the friction's tanh at the hip, -2.5 N m
+    in the truth) passes the held-out test: `unexplained` plus the term, never `none`."""
+    fit, _ = hidden_legs.make_trials("joint_friction", 0, tmp_path / "trials")
+    fit = [p for p in fit if p.stem in ABSORBED_TRIALS]
+    out, report = tmp_path / "M2.toml", tmp_path / "R.json"
+    completed = cli("discover", "--out", out, "--report", report, "--candidates", "fatigue", "--", *fit)
+    assert completed.returncode == 0, completed.stderr + completed.stdout
+    data = json.loads(report.read_text(encoding="utf-8"))
+    assert data["effect"] == "unexplained" and data["effects"] == []
+    assert not data["noise_test"]["consistent"] and data["noise_test"]["excess_rms_deg"] > 0.5
+    absorbed = [v for v in data["prior_violations"] if v["parameter"].endswith("_viscosity")]
+    assert absorbed and all(v["z"] > 3 and v["mimics"] == "velocity-dependent torque" and "joint_friction" in v["effects"]
+                            for v in absorbed), data["prior_violations"]
+    where = data["unexplained"]
+    assert {e["trial"] for e in where["trials_and_joints_above_noise"]} >= {"fit_01_drop", "fit_03_drop"}
+    assert where["correlations"] and where["excess_rms_deg"] > 0.5
+    term = data["proposed_term"]
+    hip = [t for t in term["terms"] if t["joint"] == "hip" and t["feature"] == "direction"]
+    assert term["passes"] and len(hip) == 1, term
+    assert -3.2 < hip[0]["coefficient"] < -1.5 and hip[0]["ci95"][1] < 0.0, hip
+    assert "tanh(omega_hip / 0.05 rad/s)" in term["equation"]["hip"] and "N m" in term["equation"]["hip"]
+    assert term["heldout_gain"] >= 0.05 and term["p_value"] < 0.01
+    text = completed.stdout
+    assert text.startswith("discover: unexplained") and "no missing effect" not in text
+    assert "prior violated: base." in text and "proposed term at the hip: tau_hip = " in text
+    # nothing was added: M2 reads back (tomllib) as the given model
+    from fesloop.leg import load_subject
+    from fesloop.leg.subject_file import parse_subject
+
+    assert "effects" not in tomllib.loads(out.read_text(encoding="utf-8"))
+    assert parse_subject(tomllib.loads(out.read_text(encoding="utf-8"))) == load_subject("default")
 
 
 def test_leave_one_trial_out_by_one_step_agrees_with_true_refits(tmp_path):

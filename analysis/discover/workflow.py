@@ -129,8 +129,8 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
     signatures = residual_signatures([g.refit for g in gaps[:len(fit_trials)]], signals)
     segments = {g.trial.name: misfit_segments(g.trial.time, g.refit, noise) for g in gaps}
     fitted_gaps = gaps[:len(fit_trials)]
-    with Engine(workers, max_step=DEFAULT_MAX_STEP) as accurate:
-        judged = start_corrected(accurate, ModelSpace(result, (), refit_base=False), np.zeros(0), fit_trials,
+    with Engine(workers) as engine:  # sensitivities: the fit's step is plenty
+        judged = start_corrected(engine, ModelSpace(result, (), refit_base=False), np.zeros(0), fit_trials,
                                  [g.after for g in fitted_gaps])
     check = noise_test([g.trial.name for g in fitted_gaps], judged, noise)
     violations = prior.violations(final.space, final.values)
