@@ -9,8 +9,9 @@ hip bursts; 0.5 deg of goniometer noise), from a truth leg with the effect hidde
 runs with all six candidates (or those of --candidates) and the base refit, as `fesloop
 discover` does.
 
-Prints, per truth and seed: the effects named, the held-out gap (5 trials never given to
-discover) of the given and of the resulting model, and the wall time. The baseline measured in
+Prints, per truth and seed: the verdict (the effects named, or none / unexplained, with the
+noise test's excess over the noise and the base parameters outside their prior), the held-out
+gap (5 trials never given to discover) of the given and of the resulting model, and the wall time. The baseline measured in
 the same run: one simulation of the whole fit set on one core (the unit a fit is made of);
 each time is printed with its ratio to it. The floor: discover within 120 s on this 2-core
 machine. The end: the confusion matrix, truth (rows) x named (columns), and how many cases
@@ -25,6 +26,8 @@ cases), with its floor:
     other     the six other functional forms, seed 1: every one named, held-out gap halved
     mismatch  our six forms with 3 % parameter mismatch, seed 2: every one named, gap halved
     pairs     two hidden effects at once, seed 3: both named, gap halved
+    absorbed  a friction (ours and Stribeck's) with no friction or hysteresis among the candidates, seeds
+              0-1: unexplained every time (the base refit absorbs it into a viscosity; issue 13's overclaim)
 """
 
 from __future__ import annotations
@@ -46,13 +49,15 @@ import hidden_legs  # noqa: E402
 
 FLOOR_S = 120.0
 OURS = "fatigue,fatigue_reserve,stretch_reflex,passive_hysteresis,joint_friction,recruitment_nonlinearity"
-SWEEPS = {  # name: (truths, seeds, mismatch, cases allowed to miss)
-    "null": ("none", "100-119", 0.0, 1),
-    "ours": (OURS, "0", 0.0, 0),
+SWEEPS = {  # name: (truths, seeds, mismatch, cases allowed to miss, candidates or None for all)
+    "null": ("none", "100-119", 0.0, 1, None),
+    "ours": (OURS, "0", 0.0, 0, None),
     "other": ("fatigue_three_compartment,fatigue_ding,reflex_force_feedback,friction_stribeck,hysteresis_dahl,"
-              "recruitment_threshold_saturation", "1", 0.0, 0),
-    "mismatch": (OURS, "2", 0.03, 0),
-    "pairs": ("fatigue+joint_friction,stretch_reflex+recruitment_nonlinearity", "3", 0.0, 0),
+              "recruitment_threshold_saturation", "1", 0.0, 0, None),
+    "mismatch": (OURS, "2", 0.03, 0, None),
+    "pairs": ("fatigue+joint_friction,stretch_reflex+recruitment_nonlinearity", "3", 0.0, 0, None),
+    "absorbed": ("joint_friction,friction_stribeck", "0-1", 0.0, 0,
+                 "fatigue,fatigue_reserve,stretch_reflex,recruitment_nonlinearity"),
 }
 
 
@@ -66,10 +71,12 @@ def _seeds(text: str) -> list[int]:
 
 
 def _right(truth: str, named: tuple[str, ...], expected: tuple[str, ...], unchanged: bool,
-           before: float, after: float) -> bool:
+           before: float, after: float, verdict: str) -> bool:
     """The property tests/test_discover.py asserts for this kind of truth."""
     if expected == ("none",):
-        return not named and unchanged
+        return not named and unchanged and verdict == "none"
+    if expected == ("unexplained",):
+        return not named and verdict == "unexplained"
     first = set(named) == set(expected) if "+" in truth else named[:1] == expected
     return first and after <= 0.5 * before
 
@@ -102,7 +109,8 @@ def main() -> int:
     args = parser.parse_args()
     allowed_misses = None
     if args.sweep:
-        args.truths, args.seeds, args.mismatch, allowed_misses = SWEEPS[args.sweep]
+        args.truths, args.seeds, args.mismatch, allowed_misses, sweep_candidates = SWEEPS[args.sweep]
+        args.candidates = sweep_candidates or args.candidates
 
     from fesloop.analysis.discover import CANDIDATES, discover, load_trials
     from fesloop.leg import dump_subject, load_subject
@@ -133,22 +141,35 @@ def main() -> int:
             seconds = time.perf_counter() - began
             before = hidden_legs.model_gap_deg(model, held)
             after = hidden_legs.model_gap_deg(discovery.result, held)
-            named = "+".join(discovery.effects) or "none"
-            expected = "+".join(hidden_legs.TRUTHS.get(t, t) for t in truth.split("+"))
+            named = "+".join(discovery.effects) or discovery.verdict
+            families = [hidden_legs.TRUTHS.get(t, t) for t in truth.split("+")]
+            expected = "+".join(f if f == "none" or f in candidates else "unexplained" for f in families)
             unchanged = dump_subject(discovery.result) == dump_subject(model)
-            right = _right(truth, discovery.effects, tuple(expected.split("+")), unchanged, before, after)
+            right = _right(truth, discovery.effects, tuple(expected.split("+")), unchanged, before, after,
+                           discovery.verdict)
+            check = discovery.noise_check
+            outside = ", ".join(f"{v['parameter']} {v['z']:+.1f} SD" for v in discovery.violations) or "none"
+            term = discovery.term or {}
+            proposed = "; ".join((term.get("equation") or term.get("equation_regression") or {}).values())
             confusion.setdefault(truth, {}).setdefault(named, 0)
             confusion[truth][named] += 1
             verdict = "PASS" if seconds <= FLOOR_S else "FAIL"
-            print(f"{truth:34s} seed {seed}: named {named:40s} (truth {expected}); held-out gap {before:.2f} -> "
+            print(f"{truth:34s} seed {seed}: verdict {named:40s} (truth {expected}); residual "
+                  f"{check['excess_rms_deg']:.2f} deg above the noise ({'consistent' if check['consistent'] else 'not consistent'}); "
+                  f"outside the prior: {outside}" + (f"; proposed: {proposed} ({'passes' if term.get('passes') else 'fails'})"
+                                                     if proposed else ""))
+            print(f"{'':34s} held-out gap {before:.2f} -> "
                   f"{after:.2f} deg; {'right' if right else 'WRONG'}; {seconds:6.1f} s = {seconds / baseline_s:,.0f}x the baseline; floor "
                   f"{FLOOR_S:.0f} s: {verdict}; load {os.getloadavg()[0]:.2f}", flush=True)
-            rows.append({"truth": truth, "seed": seed, "named": named, "expected": expected, "right": right,
+            rows.append({"truth": truth, "seed": seed, "named": named, "verdict": discovery.verdict,
+                         "noise_consistent": check["consistent"], "excess_rms_deg": check["excess_rms_deg"],
+                         "prior_violations": discovery.violations, "proposed_term": term.get("equation"),
+                         "expected": expected, "right": right,
                          "model_unchanged": unchanged, "seconds": seconds,
                          "heldout_gap_before_deg": before, "heldout_gap_after_deg": after,
                          "simulations": discovery.simulations})
     columns = sorted({n for counts in confusion.values() for n in counts})
-    print("\nconfusion matrix (rows: truth, columns: named; counts over seeds)")
+    print("\nconfusion matrix (rows: truth, columns: verdict; counts over seeds)")
     print(f"{'':34s} " + " ".join(f"{c[:14]:>14s}" for c in columns))
     for truth, counts in confusion.items():
         print(f"{truth:34s} " + " ".join(f"{counts.get(c, 0):14d}" for c in columns))

@@ -350,6 +350,17 @@ EXPECTED_CHANGES = {"pull": {"passive.knee.stiffness"},
                     "isokinetic": {"muscles.knee_extensor.torque_angle", "muscles.knee_extensor.torque_velocity"}}
 
 
+def _fitted_errors(name: str, summary: dict) -> dict[str, dict]:
+    """Subject parameter name -> the JSON's entry (value, stderr, at_bound) of each fitted value."""
+    if name.startswith("pull"):
+        return {f"passive.knee.{c}": summary["fit"]["parameters"][c] for c in ("c1", "c2", "c3", "c4", "c5", "c6")}
+    if name == "drop":
+        return {f"passive.knee.{n}": summary["model_fit"]["parameters"][n] for n in ("viscosity", "c5", "c6")}
+    out = {f"muscles.knee_extensor.{a}": summary["torque_angle"]["parameters"][a] for a in ("a0", "a1", "a2")}
+    names = ("b1", "b2") if summary["b2_fitted"] else ("b1",)
+    return out | {f"muscles.knee_extensor.{b}": summary["torque_velocity"]["parameters"][b] for b in names}
+
+
 @pytest.mark.parametrize("name", EXPECTED_CHANGES)
 def test_fit_writes_a_subject_that_differs_only_in_the_fitted_keys(good_runs, name):
     result, out, report, figure = good_runs[name]
@@ -362,13 +373,18 @@ def test_fit_writes_a_subject_that_differs_only_in_the_fitted_keys(good_runs, na
     # the --model file's comments are kept (tomlkit), the values are the fit's
     comments = [line for line in DEFAULT.read_text(encoding="utf-8").splitlines() if line.startswith("#")]
     assert comments and all(line in out.read_text(encoding="utf-8").splitlines() for line in comments)
-    assert set(before) == set(after)
+    # the fit's standard errors, in the [uncertainty] table, are the JSON's stderr of each value it fitted
+    summary = json.loads(report.read_text(encoding="utf-8"))
+    errors = {f"uncertainty.{key}": entry["stderr"] for key, entry in _fitted_errors(name, summary).items()
+              if entry["stderr"] is not None and not entry["at_bound"]}
+    assert errors and set(after) - set(before) == set(errors)
+    assert all(after[key] == error for key, error in errors.items()), (errors, after)
+    assert set(before) == set(after) - set(errors)
     changed = {key for key in before if before[key] != after[key]}
     if name == "pull-viscosity":  # the model's viscosity was 0.3 already: written, unchanged
         assert changed == {"passive.knee.stiffness"}
     else:
         assert changed == EXPECTED_CHANGES[name]
-    summary = json.loads(report.read_text(encoding="utf-8"))
     assert set(summary["changed"]) == EXPECTED_CHANGES[name]
     if name == "drop":
         assert after["passive.knee.viscosity"] == summary["model_fit"]["parameters"]["viscosity"]["value"]

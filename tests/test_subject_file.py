@@ -48,3 +48,35 @@ def test_updating_a_subject_file_keeps_its_comments_and_layout(default_subject, 
     changed = [line for line in updated.splitlines() if line not in text.splitlines()]
     assert [line.split("=")[0].strip() for line in changed] == ["stiffness", "viscosity"]
     assert "length = 0.430                 # 0.246 H" in updated      # a value's spelling is kept
+
+
+def test_the_uncertainty_table_reads_back_and_survives_an_update(default_subject, repo, tmp_path):
+    """[uncertainty]: standard errors by parameter name, written by dump_subject and by
+    update_subject_text (what `fit --out` writes), read back by tomllib as written."""
+    subject = default_subject.with_uncertainty({"passive.knee.viscosity": 0.04, "muscles.knee_extensor.a0": 2.5})
+    path = save_subject(subject, tmp_path / "known.toml")
+    data = tomllib.loads(path.read_text(encoding="utf-8"))
+    assert data["uncertainty"] == {"passive.knee.viscosity": 0.04, "muscles.knee_extensor.a0": 2.5}
+    assert load_subject(path) == subject and subject.standard_error("passive.knee.viscosity") == 0.04
+    text = (repo / "subjects" / "default.toml").read_text(encoding="utf-8")
+    updated = update_subject_text(text, subject)
+    assert tomllib.loads(updated)["uncertainty"] == data["uncertainty"]
+    # a refit that did not determine a value drops its old error
+    fewer = subject.with_uncertainty({"passive.knee.viscosity": None})
+    assert tomllib.loads(update_subject_text(updated, fewer))["uncertainty"] == {"muscles.knee_extensor.a0": 2.5}
+
+
+@pytest.mark.parametrize("line, expected", [
+    ('"passive.knee.visc" = 0.1', 'uncertainty.passive.knee.visc: expected a base parameter\'s name'),
+    ('"passive.knee.viscosity" = -0.1', "uncertainty.passive.knee.viscosity: expected a standard error > 0 (N m s/rad)"),
+    ('"passive.knee.viscosity" = "small"', "uncertainty.passive.knee.viscosity: expected a standard error > 0"),
+])
+def test_a_bad_uncertainty_is_one_line_naming_the_key(repo, tmp_path, line, expected):
+    from fesloop.errors import UserError
+
+    path = tmp_path / "bad.toml"
+    path.write_text((repo / "subjects" / "default.toml").read_text(encoding="utf-8") + f"\n[uncertainty]\n{line}\n",
+                    encoding="utf-8")
+    with pytest.raises(UserError) as error:
+        load_subject(path)
+    assert str(error.value).startswith(f"{path}: {expected}") and "\n" not in str(error.value)

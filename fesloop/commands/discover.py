@@ -6,7 +6,10 @@ model is missing, add it, and show the gap shrink.
 
 Trials are CSV trial files or recorded MCAP sessions (at least two: an effect is scored on the
 trials it was not fitted to). M2 is a valid subject file: M with the effects found as
-``[effects.*]`` tables and the refitted base parameters; M itself when nothing is found.
+``[effects.*]`` tables and the refitted base parameters; M itself when nothing is found. The
+verdict (R.json's ``effect``, the summary's first line) is the effect named, ``none`` (the
+residual is the noise and the base parameters within their prior) or ``unexplained`` (with
+where, the prior violations and a term proposed from the data).
 """
 
 from __future__ import annotations
