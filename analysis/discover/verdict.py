@@ -37,6 +37,9 @@ RATIO_VARIANCE = 4.7
 """N var(R) of the ratio of mean square to the first-difference noise variance under white noise
 (400 draws of 2000 and 20000 samples here: 4.71, 4.73)."""
 
+NOISE_FLOOR_RAD = 1e-6
+"""rad: the noise assumed of noise-free (simulated) trials, far below any goniometer's."""
+
 VERDICTS = ("none", "unexplained")  # besides the name of a catalogue effect
 
 
@@ -58,7 +61,7 @@ def noise_test(names, residuals, noise_rad: float, *, alpha: float = ALPHA, lags
     joint: RMS, its ratio to the noise, the RMS above the noise and the Ljung-Box p-value."""
     from scipy import stats
 
-    sigma2 = noise_rad ** 2
+    sigma2 = max(noise_rad, NOISE_FLOOR_RAD) ** 2
     per = []
     q_total, dof = 0.0, 0
     for name, r in zip(names, residuals):
@@ -69,12 +72,12 @@ def noise_test(names, residuals, noise_rad: float, *, alpha: float = ALPHA, lags
             q_total += q
             dof += lags
             per.append({"trial": name, "joint": joint, "rms_deg": math.degrees(math.sqrt(ms)),
-                        "ratio_to_noise": math.sqrt(ms / sigma2) if sigma2 > 0 else math.inf,
+                        "ratio_to_noise": math.sqrt(ms / sigma2),
                         "excess_rms_deg": math.degrees(math.sqrt(max(ms - sigma2, 0.0))),
                         "whiteness_p": float(stats.chi2.sf(q, lags))})
     stacked = np.vstack(residuals)
     n = stacked.size
-    ratio = float(np.mean(stacked ** 2) / sigma2) if sigma2 > 0 else math.inf
+    ratio = float(np.mean(stacked ** 2) / sigma2)
     z = (ratio - 1.0) / math.sqrt(RATIO_VARIANCE / n)
     variance_p = float(stats.norm.sf(z))
     whiteness_p = float(stats.chi2.sf(q_total, dof))
