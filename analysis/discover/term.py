@@ -123,7 +123,7 @@ class Term:
 
 def coefficient_unit(feature: str) -> str:
     unit = next(u for name, u, _ in FEATURES if name == feature)
-    return "N m" if unit == "1" else f"N m/({unit})" if " " in unit or "^" in unit else f"N m/{unit}"
+    return "N m" if unit == "1" else f"N m/({unit})" if any(c in unit for c in " ^/") else f"N m/{unit}"
 
 
 def _symbol(joint: str, feature: str) -> str:
@@ -196,6 +196,8 @@ def propose_terms(engine, subject, space: ModelSpace, values, trials, states, te
             if np.std(stacked[:, i]) > 0.0 and f"term.{joint}.{name}" not in have:
                 probes.append(Term(joint, name, 1.0))
                 scales.append(float(np.std(stacked[:, i])))
+    if not probes:
+        return [], {"regression": {"library": []}, "features": features}
     full = TermSpace(space.subject, space.effects, tuple(terms) + tuple(probes), features, refit_base=space.has_base)
     values = np.concatenate([np.asarray(values, dtype=float), [t.coefficient for t in terms]])
     at = np.concatenate([values, np.zeros(len(probes))])

@@ -129,22 +129,20 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
     signatures = residual_signatures([g.refit for g in gaps[:len(fit_trials)]], signals)
     segments = {g.trial.name: misfit_segments(g.trial.time, g.refit, noise) for g in gaps}
     fitted_gaps = gaps[:len(fit_trials)]
-    with Engine(workers) as engine:  # sensitivities: the fit's step is plenty
-        judged = start_corrected(engine, ModelSpace(result, (), refit_base=False), np.zeros(0), fit_trials,
-                                 [g.after for g in fitted_gaps])
-    check = noise_test([g.trial.name for g in fitted_gaps], judged, noise)
     violations = prior.violations(final.space, final.values)
-    answer = verdict(selection.effects, check["consistent"], violations)
     residual = term = None
-    if answer == "unexplained":
-        progress("unexplained: describing the residual and proposing a term from the data")
-        with Engine(workers) as engine:
-            after_states = engine.run(((ModelSpace(result, (), refit_base=False), np.zeros(0), t) for t in fit_trials),
-                                      full=True)
+    with Engine(workers) as engine:  # sensitivities and the term's fit: the fit's step is plenty
+        result_space = ModelSpace(result, (), refit_base=False)
+        judged = start_corrected(engine, result_space, np.zeros(0), fit_trials, [g.after for g in fitted_gaps])
+        check = noise_test([g.trial.name for g in fitted_gaps], judged, noise)
+        answer = verdict(selection.effects, check["consistent"], violations)
+        if answer == "unexplained":
+            progress("unexplained: describing the residual and proposing a term from the data")
+            after_states = engine.run(((result_space, np.zeros(0), t) for t in fit_trials), full=True)
             residual = _describe_residual(fitted_gaps, after_states, fit_trials, noise, check)
             term = _propose(engine, model, final, fit_trials, violations, alpha, progress)
-            simulations += engine.simulations
-            simulated_seconds += engine.simulated_seconds
+        simulations += engine.simulations
+        simulated_seconds += engine.simulated_seconds
     return Discovery(model=model, result=result, selection=selection, gaps=gaps, noise_deg=float(np.degrees(noise)),
                      signatures=signatures, segments=segments, seconds=time.perf_counter() - began,
                      simulations=simulations, simulated_seconds=simulated_seconds, verdict=answer,

@@ -8,7 +8,7 @@
 
 Starts from --model (default: the shipped default subject), prints the fitted values with 95 %
 confidence intervals, and with --out writes the --model file with only the fitted keys changed
-(its comments and layout kept).
+(its comments and layout kept) and their standard errors in its [uncertainty] table.
 The CSV columns are in README.md ("Identification") and in each fesloop.analysis.identify module.
 """
 
@@ -111,6 +111,10 @@ def run(args: argparse.Namespace) -> int:
     print("\n".join(lines))
     if args.out:
         print(f"  written: {args.out} (changed: {', '.join(fit.changed)})")
+        errors = [name for name, _ in fit.subject.uncertainty if name not in dict(subject.uncertainty)
+                  or dict(subject.uncertainty)[name] != fit.subject.standard_error(name)]
+        if errors:
+            print(f"  standard errors in its [uncertainty] table: {', '.join(errors)} (fesloop discover's prior)")
     else:
         print("  not written (give --out M2.toml to save the fitted subject)")
     for label, path in (("figure", args.plot), ("summary", args.json)):
