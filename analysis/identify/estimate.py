@@ -19,8 +19,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["Estimate", "fit_least_squares", "make_estimate", "covariance_from_jacobian", "standard_errors",
-           "COLLINEAR"]
+__all__ = ["Estimate", "fit_least_squares", "make_estimate", "covariance_from_jacobian", "COLLINEAR"]
 
 COLLINEAR = 0.95
 """|correlation| above which two parameters are reported as nearly collinear."""
