@@ -26,7 +26,7 @@ import numpy as np
 
 from fesloop.analysis.discover.engine import Engine, PreparedTrial
 from fesloop.analysis.discover.space import ModelSpace
-from fesloop.analysis.discover.statistics import effective_samples
+from fesloop.analysis.discover.statistics import effective_samples, noise_level
 from fesloop.analysis.identify.estimate import covariance_from_jacobian
 
 __all__ = ["Fit", "fit_space", "fit_statistics", "prior_weight", "residuals_at", "heldout_residuals"]
@@ -159,12 +159,13 @@ def fit_statistics(space, residuals, jac) -> tuple[float, np.ndarray]:
 
 
 def prior_weight(residuals: list[np.ndarray]) -> float:
-    """rad: the scale of a prior's rows beside the residual rows, sqrt(SSE / n_eff) at the start:
-    the penalised sum SSE + sum (w z)^2 is then -2 log posterior (up to a constant) with the
-    residual variance SSE/N and the data's information deflated by N / n_eff, as every test
-    here counts it."""
-    stacked = np.vstack(residuals)
-    return float(np.sqrt(np.sum(stacked ** 2) / max(effective_samples(stacked), 1.0)))
+    """rad: the scale of a prior's rows beside the residual rows, the measurement noise sigma
+    (from the residuals' first differences, `noise_level`, which a model error barely reaches):
+    the penalised sum SSE + sum (sigma z)^2 is then sigma^2 times -2 log posterior with the
+    noise as the error model. Scaled by the whole residual instead (SSE / n_eff, model error
+    included), the prior outweighed the data where two effects are missing (fatigue with
+    friction: a fatigue reserve and a hysteresis were named)."""
+    return noise_level(np.vstack(residuals))
 
 
 def fit_space(engine: Engine, space: ModelSpace, trials: list[PreparedTrial], start=None, *,
