@@ -150,7 +150,7 @@ ABSORBED_TRIALS = ("fit_01_drop", "fit_02_drop", "fit_03_drop", "fit_04_knee_dro
 
 def test_a_velocity_dependent_effect_the_base_refit_absorbs_is_unexplained_never_none(tmp_path, repo):
     """The overclaim of issue 13: a friction hidden in the trials and no candidate for it (here
-    only fatigue is a candidate). The base refit absorbs it into a viscosity (the hip's, 3.7x
+    only fatigue is a candidate). The base refit absorbs it into a viscosity (the hip's, 6.7x
     its start here), no candidate passes, and discover once answered "none". Now: the residual
     fails the noise test, the viscosity's prior violation is reported as a velocity-dependent
     torque's evidence, and a term proposed from the data (the friction's tanh at the hip, -2.5 N m
