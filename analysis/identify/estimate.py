@@ -109,6 +109,19 @@ class Estimate:
         }
 
 
+def standard_errors(estimate: Estimate, subject_names: dict[str, str]) -> dict[str, float | None]:
+    """The standard errors a subject file keeps (`Subject.with_uncertainty`): estimate name ->
+    subject parameter name in `subject_names`. None where the data did not determine a value or
+    it sits on a bound (its interval is then unreliable): the refitted value has no identified
+    error, and an old one no longer applies."""
+    out = {}
+    for name, subject_name in subject_names.items():
+        i = estimate.index(name)
+        error = float(estimate.stderr[i])
+        out[subject_name] = error if np.isfinite(error) and error > 0.0 and not estimate.at_bound[i] else None
+    return out
+
+
 def covariance_from_jacobian(jacobian: np.ndarray, residuals: np.ndarray, n_params: int | None = None):
     """(covariance (p, p), s^2) from the Jacobian (n, p) and the residuals (n,) at a solution.
 
