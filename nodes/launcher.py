@@ -160,7 +160,7 @@ def launch(config_path: str | Path, *, progress=say, live: bool = False) -> Laun
             key_env = {**os.environ, KEY_ENV: new_session_key()}  # the controller signs, the stimulator checks
             for index, name in enumerate(names):
                 connect = [hub] + [endpoints[earlier] for earlier in names[:index]]
-                commands[name] = _node_command(name, config, endpoints[name], connect)
+                commands[name] = _node_command(name, config, endpoints[name], connect, extra.get(name, ()))
                 processes[name] = subprocess.Popen(
                     commands[name], stdout=subprocess.PIPE, stderr=None,
                     text=True, start_new_session=True,  # Ctrl-C reaches the launcher only; it stops them in order
