@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import difflib
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import msgspec
 from msgspec import Meta, inspect as mi
@@ -117,7 +117,8 @@ class SubjectTable(Table):
     muscles: MusclesTable
     effects: EffectsTable = EffectsTable()
     # checked here, not by msgspec: its messages do not name a key of a free-form table
-    uncertainty: dict[str, object] = msgspec.field(default_factory=dict)
+    uncertainty: Annotated[dict[str, Any], Meta(description="standard errors (1 SD) of base parameters, by name, "
+                                                "as fesloop fit estimates them")] = msgspec.field(default_factory=dict)
 
     def __post_init__(self):
         for name, error in self.uncertainty.items():

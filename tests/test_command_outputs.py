@@ -196,7 +196,7 @@ def test_tune_writes_figures_matplotlib_reads(tmp_path, capsys):
 
 def test_discover_writes_a_subject_a_report_and_figures_standard_readers_read(tmp_path, capsys):
     """Two halves of the example trial, no refit, one candidate (the cheapest discover): the
-    subject file tomllib reads is the model given (nothing found), the report json reads names
+    subject file tomllib reads is the model given (nothing added), the report json reads names
     the trials with their sample counts (as csv counts the rows), the figures read back."""
     whole = read_trial(TRIAL)
     half = whole.time.size // 2
@@ -212,8 +212,8 @@ def test_discover_writes_a_subject_a_report_and_figures_standard_readers_read(tm
     report = json.loads(report_path.read_text(encoding="utf-8"))
     written = tomllib.loads(out.read_text(encoding="utf-8"))
     assert written == tomllib.loads(dump_subject(load_subject(report["out"])))
-    if not report["effects"]:
-        assert report["effect"] == "none" and "effects" not in written
+    if not report["effects"]:  # nothing added: the residual is the noise (none) or it is not (unexplained)
+        assert report["effect"] in ("none", "unexplained") and "effects" not in written
         assert written == tomllib.loads(dump_subject(load_subject("default")))
     else:
         assert report["effect"] == report["effects"][0] and set(written["effects"]) == set(report["effects"])

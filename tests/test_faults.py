@@ -223,7 +223,10 @@ def test_controller_frozen_zero_within_the_watchdog_and_then_no_stale_state_answ
     # resumed, it finds a backlog of joint states up to SHORT_FREEZE_S old: none is answered
     os.kill(session.node_pids["controller"], signal.SIGCONT)
     heard = session.record(2.0, until=lambda d: d.node == "controller" and d.counters["stale"] > 0)
-    stamps = {s.tick: s.stamp_ns for s, _ in heard["joint_state"]}
+    # the diagnostics that say so may come first of all: half a second more of fresh states and answers
+    for topic, items in session.record(0.5).items():
+        heard.setdefault(topic, []).extend(items)
+    stamps = {s.tick: s.stamp_ns for s, _ in heard.get("joint_state", [])}
     answers = [a for a, _ in heard.get("activation", []) if "state_timeout" not in a.internals]
     assert answers, f"the resumed controller never answered a fresh joint state: {counters_of(heard, 'controller')}"
     for activation in answers:  # its age when taken is at most T; publishing it may take a little more
