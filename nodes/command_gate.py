@@ -14,6 +14,12 @@ counted under its reason (`REASONS`)::
     replayed_seq      following, and seq is not above the last acted on
     stale_tick        following, and tick is below the last acted on
     future_tick       following, and tick is more than `max_tick_jump` above it
+    stale_age         with `max_age_s` (realtime), older than that when it is taken: its stamp
+                      against the caller's wall clock (`now_ns`). After a stall of the
+                      stimulator (frozen shorter than Zenoh's lease, so nobody noticed), its
+                      queue holds commands up to the stall's length old: none of them is a
+                      command for now. Assumes the controller's clock agrees with this one
+                      (one machine, or NTP/PTP), as the controller's own state timeout does.
 
 While not following (armed and waiting, after a watchdog trip, a reset), the next activation
 that passes the first three and answers a newer tick than the last one acted on (else:
@@ -34,7 +40,8 @@ from fesloop.nodes.provenance import authentic
 
 __all__ = ["REASONS", "MALFORMED", "CommandGate"]
 
-REASONS = ("unauthenticated", "foreign_source", "malformed", "replayed_seq", "stale_tick", "future_tick")
+REASONS = ("unauthenticated", "foreign_source", "malformed", "replayed_seq", "stale_tick", "future_tick",
+           "stale_age")
 
 MALFORMED = object()
 """What the stimulator is handed for a command that failed to decode: it answers with zero."""
@@ -43,16 +50,18 @@ MALFORMED = object()
 class CommandGate:
     """The checks of the module docstring; `counters` by reason, `reason` of the last refusal."""
 
-    def __init__(self, key: bytes | None = None, max_tick_jump: int = 11):
+    def __init__(self, key: bytes | None = None, max_tick_jump: int = 11, max_age_s: float | None = None):
         self.key = key
         self.max_tick_jump = max_tick_jump
+        self.max_age_ns = None if max_age_s is None else int(max_age_s * 1e9)
         self.counters = {"received": 0, **{f"rejected_{reason}": 0 for reason in REASONS},
                          "rejected_unsigned_reset": 0}  # e-stop resets, counted by the node (not received)
         self.source: str | None = None  # the source followed
         self.last_seq = self.last_tick = -1
         self.reason = ""
 
-    def admit(self, payload: bytes, attachment: bytes | None, source: str, following: bool):
+    def admit(self, payload: bytes, attachment: bytes | None, source: str, following: bool,
+              now_ns: int | None = None):
         self.counters["received"] += 1
         if self.key is not None and not authentic(self.key, payload, attachment):
             return self._refuse("unauthenticated")
@@ -75,6 +84,8 @@ class CommandGate:
             # a new source answers a newer joint state than the last command acted on; a copy
             # of an old signed command, replayed by another session after a stop, does not
             return self._refuse("stale_tick")
+        if self.max_age_ns is not None and now_ns is not None and now_ns - activation.stamp_ns > self.max_age_ns:
+            return self._refuse("stale_age")
         self.source, self.last_seq, self.last_tick = source, activation.seq, activation.tick
         return activation
 

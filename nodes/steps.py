@@ -194,7 +194,10 @@ class StimulatorStep:
         self.core = build_stimulator(config)
         # the longest a controller's ticks may jump: a larger gap would have tripped the watchdog
         watchdog_ticks = math.ceil(config.stimulator_config.watchdog_ms * 1e-3 / config.period_s)
-        self.gate = CommandGate(key, max_tick_jump=watchdog_ticks + 1)
+        # in realtime a command older than the watchdog when it is taken is no command for now
+        # (a backlog after a stall); in lockstep the session's time is the plant's, not the wall's
+        max_age_s = config.stimulator_config.watchdog_ms * 1e-3 if config.mode == "realtime" else None
+        self.gate = CommandGate(key, max_tick_jump=watchdog_ticks + 1, max_age_s=max_age_s)
         self.last_tick = 0  # the tick of the newest valid activation, which the stimulation carries
         self.last_seq = 0
         self.last_source = ""

@@ -130,7 +130,7 @@ class StimulatorNode(LoopNode):
         """Bytes on ``activation``: the gate (`fesloop.nodes.command_gate`) decides whether they
         are the followed controller's next command, malformed (zero) or dropped (counted)."""
         step = self.step
-        activation = step.gate.admit(payload, attachment, source, step.core.state == "stimulating")
+        activation = step.gate.admit(payload, attachment, source, step.core.state == "stimulating", time.time_ns())
         if activation is None:
             return
         if activation is MALFORMED:

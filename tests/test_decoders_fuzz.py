@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -202,3 +203,21 @@ def test_the_gate_hands_on_only_signed_commands_in_order_and_counts_the_rest(arr
     assert counts["received"] == len(arrivals)
     assert counts["received"] == handed + sum(counts[f"rejected_{r}"] for r in REASONS) - counts["rejected_malformed"]
     assert counts["rejected_unauthenticated"] == sum(s != "sign" for _, s, _, _ in arrivals)
+
+
+def test_in_realtime_a_command_older_than_the_watchdog_is_no_command_for_now():
+    """A stimulator that stalled (frozen less than Zenoh's lease, starved) finds its queue full of
+    the controller's commands up to the stall's length old: the gate refuses those older than
+    its max_age_s (the watchdog, in realtime) and takes the fresh one after them."""
+    gate = CommandGate(KEY, max_age_s=0.1)
+    now_ns = time.time_ns()
+    backlog = []
+    for seq, age_s in enumerate((0.8, 0.5, 0.15, 0.05)):  # oldest first, as they queued
+        body = json.loads(activation_payload(seq, seq, [0.5] * 4))
+        body["stamp_ns"] = now_ns - int(age_s * 1e9)
+        backlog.append(json.dumps(body).encode())
+    taken = [gate.admit(payload, tag(KEY, payload), "pid@a:1", following=True, now_ns=now_ns) for payload in backlog]
+    assert [a is not None for a in taken] == [False, False, False, True]
+    assert gate.counters["rejected_stale_age"] == 3 and taken[-1].seq == 3
+    # without a clock to compare with (lockstep, offline), age is not judged
+    assert CommandGate(KEY, max_age_s=0.1).admit(backlog[0], tag(KEY, backlog[0]), "pid@a:1", True) is not None
