@@ -64,6 +64,7 @@ from fesloop.nodes.node import START_ORDER
 from fesloop.nodes.recorder import RECORDING_DONE, RECORDING_TO
 from fesloop.nodes.recorder_watch import RecorderLoss, RecorderWatch, describe_recording
 from fesloop.nodes.recording import check_recording_space, estimated_size_bytes
+from fesloop.nodes.processes import exit_reason, is_stopped
 from fesloop.nodes.provenance import KEY_ENV, new_session_key
 from fesloop.nodes.scheduling import realtime_permitted
 from fesloop.nodes.stimulation import channel_maxima
@@ -319,9 +320,9 @@ class _Watch:
                 continue
             mine = name not in self.replaced
             if mine and process.poll() is not None and not (name == "plant" and process.returncode == 0):
-                lost[name] = _exit_reason(process.returncode)
+                lost[name] = exit_reason(process.returncode)
             elif name in self.silent and not (mine and process.poll() is not None):
-                if mine and _stopped(process.pid):
+                if mine and is_stopped(process.pid):
                     lost[name] = "it is stopped (SIGSTOP, state T): frozen, it answers nothing"
                 elif time.monotonic() - self.silent[name] > SILENT_GRACE_S:
                     lost[name] = (f"its liveliness token went away and was not back within {SILENT_GRACE_S:g} s "
@@ -331,23 +332,6 @@ class _Watch:
 
     def close(self) -> None:
         self.tokens.undeclare()
-
-
-def _exit_reason(code: int) -> str:
-    if code < 0:
-        try:
-            return f"killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"killed by signal {-code}"
-    return f"its process exited with code {code}"
-
-
-def _stopped(pid: int) -> bool:
-    """Whether process `pid` is stopped by a signal (Linux /proc; elsewhere: not known, False)."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0] in ("T", "t")
-    except (OSError, IndexError):
-        return False
 
 
 def _restart_command(command: list[str], session_key: str | None = None) -> str:

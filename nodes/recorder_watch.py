@@ -13,13 +13,13 @@ truncated with how many messages are readable and up to when.
 
 from __future__ import annotations
 
-import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from fesloop.errors import UserError
 from fesloop.msgs import DecodeError, Diagnostics, decode
+from fesloop.nodes.processes import exit_reason, is_stopped
 
 __all__ = ["RecorderWatch", "RecorderLoss", "describe_recording", "STOPPED_S", "SILENT_REPORTS"]
 
@@ -88,7 +88,7 @@ class RecorderWatch:
         code = self.process.poll()
         if code is not None:
             return exit_reason(code)
-        if _stopped(self.process.pid):
+        if is_stopped(self.process.pid):
             if self._stopped_since is None:
                 self._stopped_since = now
             elif now - self._stopped_since >= STOPPED_S:
@@ -98,28 +98,6 @@ class RecorderWatch:
         if self._plant_reports >= SILENT_REPORTS:
             return f"silent (no diagnostics from it in the plant's last {self._plant_reports})"
         return None
-
-
-def exit_reason(code: int) -> str:
-    if code < 0:
-        try:
-            return f"killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"killed by signal {-code}"
-    if code == 0:
-        return "stopped (exit status 0)"
-    return f"ended by an error (exit status {code}; its message is above)"
-
-
-def _stopped(pid: int) -> bool:
-    """True if the kernel has `pid` stopped by a signal (Linux; elsewhere always False)."""
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as stat:
-            text = stat.read()
-    except OSError:
-        return False
-    # pid (comm) state ...: comm may hold spaces and parentheses; the state follows the last ')'
-    return text[text.rfind(b")") + 2:text.rfind(b")") + 3] == b"T"
 
 
 def describe_recording(path: Path, rate_hz: float, loss: RecorderLoss | None = None) -> str:
