@@ -223,6 +223,15 @@ class Inbound:
     attachment: bytes | None = None  # `provenance`: the sample's Zenoh attachment (a signature)
     source: str = ""  # `provenance`: its Zenoh source, "zid:eid" ("" when it carries none)
 
+
+def _with_provenance(topic: str, sample) -> Inbound:
+    """A received sample with its signature (the Zenoh attachment) and its Zenoh source, for a
+    node that checks who sent it (the stimulator's gate); both receive paths make it here."""
+    attachment = sample.attachment
+    return Inbound(topic, sample.payload.to_bytes(), time.time_ns(), time.monotonic_ns(),
+                   attachment=None if attachment is None else attachment.to_bytes(), source=source_name(sample))
+
+
 @dataclass
 class NodeBus:
     """A node's Zenoh session. Use as a context manager; it undeclares everything on exit.
@@ -289,10 +298,7 @@ class NodeBus:
 
         if self.provenance:
             def hand_over(sample, _put=put, _cut=prefix_length):  # noqa: F811 - with the signature
-                attachment = sample.attachment
-                _put(Inbound(str(sample.key_expr)[_cut:], sample.payload.to_bytes(), time.time_ns(),
-                             time.monotonic_ns(), attachment=None if attachment is None else attachment.to_bytes(),
-                             source=source_name(sample)))
+                _put(_with_provenance(str(sample.key_expr)[_cut:], sample))
 
         for topic in self.publishes:
             self._publishers[topic] = self._declare_publisher(topic)
@@ -414,10 +420,7 @@ class NodeBus:
 
     def _inbound(self, sample) -> Inbound:
         if self.provenance:
-            attachment = sample.attachment
-            return Inbound(self.waits_on, sample.payload.to_bytes(), time.time_ns(), time.monotonic_ns(),
-                           attachment=None if attachment is None else attachment.to_bytes(),
-                           source=source_name(sample))
+            return _with_provenance(self.waits_on, sample)
         return Inbound(self.waits_on, sample.payload.to_bytes(), time.time_ns(), time.monotonic_ns())
 
     def drain(self, limit: int) -> list[tuple[str, bytes, int]]:
