@@ -1,13 +1,15 @@
 """The ``fesloop`` console script: parses the sub-command and hands over to its module.
 
 Exit status: 0 on success, 2 on a user error (one line on stderr, no traceback), 130 when
-interrupted.
+interrupted, 141 when the reader of its output went away (`fesloop discover ... | head`): as a
+shell tool killed by SIGPIPE, quietly.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from fesloop import __version__
@@ -60,10 +62,19 @@ def _load(module_name: str):
     return importlib.import_module(f"fesloop.commands.{module_name}")
 
 
+EXIT_BROKEN_PIPE = 128 + 13  # as a process killed by SIGPIPE reports itself to the shell
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return int(_load(args._module).run(args) or 0)
+        status = int(_load(args._module).run(args) or 0)
+        sys.stdout.flush()  # here, not at exit: a closed pipe must be caught below, not reported by Python
+        return status
+    except BrokenPipeError:
+        # Python's own advice: point stdout at devnull so that the exit's flush does not fail again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
     except UserError as error:
         print(f"fesloop {args.command}: error: {error}", file=sys.stderr)
         return EXIT_USER_ERROR

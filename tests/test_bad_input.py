@@ -291,3 +291,17 @@ def test_trial_file_with_a_byte_order_mark_is_read(tmp_path):
     path.write_bytes(b"\xef\xbb\xbf" + GOOD_TRIAL.encode())
     result = run_cli("simulate", "--trial", path)
     assert result.returncode == 0, result.stderr
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly():
+    """`fesloop schema session | head -1`: the pipe closes before fesloop has written; the shell
+    sees SIGPIPE's status (141) and the user no BrokenPipeError traceback."""
+    import subprocess
+    import sys
+
+    process = subprocess.Popen([sys.executable, "-m", "fesloop.cli", "schema", "session"], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    process.stdout.close()  # before the interpreter has even imported fesloop: every write fails
+    stderr = process.stderr.read()
+    assert process.wait(timeout=60) == 141, stderr
+    assert "Traceback" not in stderr and "BrokenPipeError" not in stderr, stderr
