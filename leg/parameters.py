@@ -22,6 +22,7 @@ import numpy as np
 
 from fesloop.leg import layout
 from fesloop.leg.effects import EFFECTS, effect_arrays
+from fesloop.leg.terms import FreeTerm
 
 __all__ = [
     "MUSCLES",
@@ -128,7 +129,7 @@ class EffectConfig:
 
 @dataclass(frozen=True)
 class Subject:
-    """Everything that describes one leg: segments, passive joints, muscles, effects."""
+    """Everything that describes one leg: segments, passive joints, muscles, effects, free terms."""
 
     name: str
     gravity: float
@@ -141,6 +142,9 @@ class Subject:
     """Standard errors (1 SD, the parameter's SI unit) of some base parameters, by name
     (`BASE_PARAMETERS`), as `fesloop fit` estimated them: what the subject's identification
     knows. A parameter without one is as uncertain as the subject file's defaults say."""
+    terms: tuple[FreeTerm, ...] = field(default=())
+    """Free terms (`fesloop.leg.terms`): torques at a joint proportional to a feature of its
+    state, as `fesloop discover` proposes them from data; after the effects in the integrator."""
 
     def standard_error(self, name: str) -> float | None:
         """The standard error of base parameter `name`, None when the subject carries none."""

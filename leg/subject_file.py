@@ -15,6 +15,12 @@ Layout (all keys required; the paper's symbols in brackets)::
                       `fesloop.leg.parameters` name (e.g. "passive.knee.viscosity", "passive.knee.c5",
                       "muscles.knee_extensor.a0", "shank.inertia"), in its unit; `fesloop fit` writes
                       the ones it estimates, `fesloop discover` holds its base refit to them
+    [[terms]]         joint = "hip" | "knee", feature = "<name>", coefficient = c (optional, any
+                      number of them): a free term, torque c f(x) at the joint (flexion direction,
+                      N m per feature unit), f one of `fesloop.leg.terms.FEATURES` of the joint's
+                      simulated state (bias, angle, velocity, direction, velocity_squared,
+                      flexor_activation, extensor_activation); `fesloop discover` writes the
+                      ones it proposes from data when they pass its held-out test
 
 Each table is declared once below (`SubjectTable` and its parts, an effect's table from its
 `EffectSpec`) and parsed by `fesloop.schema.parse`: every mistake is one `UserError`,
@@ -27,12 +33,13 @@ from __future__ import annotations
 
 import difflib
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import msgspec
 from msgspec import Meta, inspect as mi
 
 from fesloop.leg import effects as effect_registry
+from fesloop.leg import terms as free_terms
 from fesloop.leg.parameters import (BASE_PARAMETERS, JOINTS, MUSCLES, EffectConfig, Muscle, Muscles, Passive,
                                     PassiveJoint, Segment, Subject, parameter_info)
 from fesloop.schema import Table, invalid, number, parse, read_toml
@@ -106,6 +113,17 @@ EffectsTable = msgspec.defstruct("EffectsTable", [
     bases=(Table,), frozen=True, forbid_unknown_fields=True, kw_only=True)
 
 
+class TermTable(Table):
+    """A free term: coefficient x feature of the joint's simulated state, a torque at the joint."""
+
+    joint: Annotated[Literal["hip", "knee"], Meta(description="where the torque acts")]
+    feature: Annotated[Literal[free_terms.FEATURE_NAMES], Meta(
+        description="f, of the joint's simulated state (fesloop.leg.terms)",
+        extra={"expected": f"a feature the leg model evaluates: one of {', '.join(free_terms.FEATURE_NAMES)} "
+                           "(discover's delayed-level and activation-time features have no model form)"})]
+    coefficient: number(unit="N m per feature unit", doc="c of tau = c f, flexion direction")
+
+
 class SubjectTable(Table):
     """A subject file: the leg model's parameters (docs/MODEL.md)."""
 
@@ -119,6 +137,8 @@ class SubjectTable(Table):
     # checked here, not by msgspec: its messages do not name a key of a free-form table
     uncertainty: Annotated[dict[str, Any], Meta(description="standard errors (1 SD) of base parameters, by name, "
                                                 "as fesloop fit estimates them")] = msgspec.field(default_factory=dict)
+    terms: Annotated[tuple[TermTable, ...], Meta(description="free terms, torques proportional to a feature of "
+                                                 "a joint's state (fesloop.leg.terms)")] = ()
 
     def __post_init__(self):
         for name, error in self.uncertainty.items():
@@ -178,6 +198,7 @@ def parse_subject(data: dict, source: str = "<subject>") -> Subject:
         muscles=Muscles(**{m: Muscle(t.natural_frequency, t.delay, t.torque_angle, t.torque_velocity)
                            for m, t in muscles.items()}),
         effects=tuple(effects),
+        terms=tuple(free_terms.FreeTerm(t.joint, t.feature, t.coefficient) for t in table.terms),
     ).with_uncertainty(table.uncertainty)
 
 
@@ -191,6 +212,7 @@ def dump_subject(subject: Subject) -> str:
     values = msgspec.to_builtins(subject)  # the dataclasses carry the tables' names
     values["effects"] = {effect.name: dict(effect.params) for effect in subject.effects}
     values["uncertainty"] = None  # below: keyed by parameter name, each with its parameter's unit
+    values["terms"] = None  # below: each coefficient with its own feature's unit
     document = tomlkit.document()
     document.add(tomlkit.comment(_doc(SubjectTable)))
     _write_table(document, SubjectTable, values)
@@ -202,6 +224,18 @@ def dump_subject(subject: Subject) -> str:
             item.comment(parameter_info(name).unit)
             table.add(name, item)
         document.add("uncertainty", table)
+    if subject.terms:
+        terms = tomlkit.aot()
+        for term in subject.terms:
+            table = tomlkit.table()
+            table.add("joint", term.joint)
+            table.add("feature", term.feature)
+            item = tomlkit.item(term.coefficient)
+            item.comment(f"{free_terms.coefficient_unit(free_terms.feature_unit(term.feature))}, flexion direction")
+            table.add("coefficient", item)
+            terms.append(table)
+        document.add(tomlkit.comment("free terms: tau = coefficient x feature of the joint's simulated state"))
+        document.add("terms", terms)
     return tomlkit.dumps(document)
 
 

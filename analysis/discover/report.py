@@ -83,8 +83,9 @@ def report_dict(discovery: Discovery, *, model_path: str, out_path: str | None, 
     out = {
         "effect": discovery.verdict,
         "effect_is": "the first catalogue effect added; 'none' when the result's residual is consistent with the "
-                     "noise and every base parameter within its prior; 'unexplained' otherwise",
-        "effects": list(selection.effects),
+                     "noise and every base parameter within its prior; 'unexplained' otherwise (also when a "
+                     "term proposed from the data was added: 'term:<joint>:<feature>' in effects)",
+        "effects": list(selection.effects) + list(discovery.terms_added),
         "noise_test": discovery.noise_check,
         "prior_violations": discovery.violations or [],
         "base_priors": _base_priors(final),

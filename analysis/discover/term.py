@@ -20,13 +20,17 @@ library of features (SINDy with control), then refitted by simulation.
    simulation error, then tested as a candidate effect is (`workflow`): a likelihood-ratio
    test against the model without it and the leave-one-trial-out held-out gain.
 
-The features are evaluated along the measured trajectory and enter the simulation as a known
-torque input: the subject file has no form for a free term, so a term that passes is reported
-as an equation (units, joint) for a new effect, not written into M2.
+In the regression and its first refit the features are evaluated along the measured (filtered)
+trajectory and enter the simulation as a known torque input. A term that passes is then refitted
+in its model form (`ModelTermSpace`): the subject file's ``[[terms]]`` (`fesloop.leg.terms`),
+the features evaluated on the simulated state inside the integrator, and tested again the same
+way; passing that too it is written into M2. Only the features the leg model evaluates can be
+written (`WRITABLE`): the activation-time and delayed-level ones stay equations in the report.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -34,10 +38,11 @@ import numpy as np
 
 from fesloop.analysis.discover.space import FreeParameter, ModelSpace
 from fesloop.analysis.discover.sparse import sparse_fit
+from fesloop.leg import terms as free_terms
 from fesloop.leg.parameters import JOINTS, MUSCLES
 
-__all__ = ["FEATURES", "MAX_TERMS", "Term", "TermSpace", "measured_motion", "library", "propose_terms",
-           "equation"]
+__all__ = ["FEATURES", "WRITABLE", "MAX_TERMS", "Term", "TermSpace", "ModelTermSpace", "measured_motion",
+           "library", "propose_terms", "equation"]
 
 MAX_TERMS = 3
 """Features a proposed term may use, both joints together: an equation a reader can weigh."""
@@ -49,15 +54,10 @@ SMOOTHING_S = 0.21
 _SIGN_VELOCITY = 0.05  # rad/s: the smoothed sign's width, as the catalogue's friction uses
 _PROBE_NM = 0.5  # N m: the torque, at one SD of a feature, whose effect on the angles is its column
 
-# name, unit, symbol (with {j} for the joint): per joint, of its own state, muscles and stimulation
-FEATURES = (
-    ("bias", "1", "1"),
-    ("angle", "rad", "theta_{j}"),
-    ("velocity", "rad/s", "omega_{j}"),
-    ("direction", "1", "tanh(omega_{j} / 0.05 rad/s)"),
-    ("velocity_squared", "rad^2/s^2", "omega_{j} |omega_{j}|"),
-    ("flexor_activation", "1", "A_{j}_flexor"),
-    ("extensor_activation", "1", "A_{j}_extensor"),
+# name, unit, symbol (with {j} for the joint): per joint, of its own state, muscles and stimulation;
+# first the ones the leg model evaluates (`fesloop.leg.terms.FEATURES`, in its order), then the
+# regression's own
+FEATURES = free_terms.FEATURES + (
     ("flexor_activation_time", "s", "A_{j}_flexor t"),
     ("extensor_activation_time", "s", "A_{j}_extensor t"),
     ("flexor_level", "1", "u_{j}_flexor(t - d)"),
@@ -122,8 +122,7 @@ class Term:
 
 
 def coefficient_unit(feature: str) -> str:
-    unit = next(u for name, u, _ in FEATURES if name == feature)
-    return "N m" if unit == "1" else f"N m/({unit})" if any(c in unit for c in " ^/") else f"N m/{unit}"
+    return free_terms.coefficient_unit(next(u for name, u, _ in FEATURES if name == feature))
 
 
 def _symbol(joint: str, feature: str) -> str:
@@ -174,6 +173,47 @@ class TermSpace(ModelSpace):
 
     def without_terms(self, values) -> np.ndarray:
         """`values` with every term coefficient at 0 (the model without the term)."""
+        out = np.array(values, dtype=float)
+        out[self._first:] = 0.0
+        return out
+
+
+class ModelTermSpace(ModelSpace):
+    """A `ModelSpace` whose subject carries `terms` in model form (``[[terms]]``, evaluated on the
+    simulated state by the integrator), their coefficients free after the space's own parameters:
+    what a term that passed is refitted and tested in before it is written into M2. Its
+    `subject_at` is that subject file, the terms at their fitted coefficients. `terms` must be
+    `WRITABLE`."""
+
+    def __init__(self, subject, effects, terms, *, refit_base: bool = True):
+        self.terms = tuple(terms)
+        model_terms = tuple(free_terms.FreeTerm(t.joint, t.feature, t.coefficient) for t in self.terms)
+        super().__init__(dataclasses.replace(subject, terms=tuple(subject.terms) + model_terms), effects,
+                         refit_base=refit_base)
+        self._first = len(self.parameters)
+        for term in self.terms:
+            bound = 20.0 * abs(term.coefficient) + 1e-3
+            self.parameters.append(FreeParameter(term.parameter, term.unit, term.coefficient, -bound, bound))
+        # each coefficient's place in the effect-parameter vector: the last entries of the arrays
+        # are the terms (joint, feature, coefficient each), in order
+        offsets = self._pack.arrays.par_offsets[len(self.par_offsets) - len(self.terms):]
+        self._coefficient_at = np.asarray(offsets, dtype=np.int64) + 2
+        self._existing = len(subject.terms)
+
+    def vectors(self, values):
+        values = np.asarray(values, dtype=float)
+        p, epar = super().vectors(values)
+        epar[self._coefficient_at] = values[self._first:]
+        return p, epar
+
+    def subject_at(self, values):
+        subject = super().subject_at(values)
+        fitted = tuple(dataclasses.replace(t, coefficient=float(c))
+                       for t, c in zip(subject.terms[self._existing:], np.asarray(values, dtype=float)[self._first:]))
+        return dataclasses.replace(subject, terms=subject.terms[:self._existing] + fitted)
+
+    def without_terms(self, values) -> np.ndarray:
+        """`values` with every term coefficient at 0 (the model without the terms)."""
         out = np.array(values, dtype=float)
         out[self._first:] = 0.0
         return out

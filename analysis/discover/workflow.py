@@ -27,7 +27,7 @@ from fesloop.analysis.discover.engine import Engine, PreparedTrial, prepare
 from fesloop.analysis.discover.fit import Fit, fit_space, heldout_residuals
 from fesloop.analysis.discover.selection import ALPHA, MIN_HELDOUT_GAIN, Selection, select
 from fesloop.analysis.discover.statistics import likelihood_ratio_test
-from fesloop.analysis.discover.term import TermSpace, equation, propose_terms
+from fesloop.analysis.discover.term import WRITABLE, ModelTermSpace, TermSpace, equation, propose_terms
 from fesloop.analysis.discover.verdict import noise_test, verdict
 from fesloop.analysis.discover.signatures import (misfit_segments, pooled_noise, residual_signatures,
                                                   signature_signals)
@@ -78,6 +78,8 @@ class Discovery:
     """Where the result's residual is above the noise (`verdict` unexplained): per trial and
     joint, its segments, its correlations with the signature signals."""
     term: dict | None = None
+    terms_added: tuple[str, ...] = ()
+    """The proposed terms written into `result` ('term:<joint>:<feature>'), when they passed."""
 
     @property
     def effects(self) -> tuple[str, ...]:
@@ -131,6 +133,7 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
     fitted_gaps = gaps[:len(fit_trials)]
     violations = prior.violations(final.space, final.values)
     residual = term = None
+    added: tuple[str, ...] = ()
     with Engine(workers) as engine:  # sensitivities and the term's fit: the fit's step is plenty
         result_space = ModelSpace(result, (), refit_base=False)
         judged = start_corrected(engine, result_space, np.zeros(0), fit_trials, [g.after for g in fitted_gaps])
@@ -140,13 +143,28 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
             progress("unexplained: describing the residual and proposing a term from the data")
             after_states = engine.run(((result_space, np.zeros(0), t) for t in fit_trials), full=True)
             residual = _describe_residual(fitted_gaps, after_states, fit_trials, noise, check)
-            term = _propose(engine, model, final, fit_trials, violations, alpha, progress)
+            term, with_term = _propose(engine, model, final, fit_trials, violations, alpha, progress)
+            if with_term is not None:
+                result, gaps, added = _with_term(with_term, gaps, everything, workers)
         simulations += engine.simulations
         simulated_seconds += engine.simulated_seconds
     return Discovery(model=model, result=result, selection=selection, gaps=gaps, noise_deg=float(np.degrees(noise)),
                      signatures=signatures, segments=segments, seconds=time.perf_counter() - began,
                      simulations=simulations, simulated_seconds=simulated_seconds, verdict=answer,
-                     noise_check=check, violations=violations, residual=residual, term=term)
+                     noise_check=check, violations=violations, residual=residual, term=term,
+                     terms_added=added)
+
+
+def _with_term(fit: Fit, gaps: list[TrialGap], trials: list[PreparedTrial], workers) -> tuple:
+    """The result with the proposed terms (`fit`, model form) written in, the gaps with its
+    simulation (at the gaps' accurate step) and its leave-one-trial-out residuals, and the
+    terms' names for R.json's `effects`."""
+    result = fit.space.subject_at(fit.values)
+    with Engine(workers, max_step=DEFAULT_MAX_STEP) as accurate:
+        after = _accurate_angles(accurate, result, trials)
+    out = [dataclasses.replace(g, after=a - t.measured, simulated_after=a, loto=None if g.heldout else fit.heldout[k])
+           for k, (g, a, t) in enumerate(zip(gaps, after, trials))]
+    return result, out, tuple(f"term:{t.joint}:{t.feature}" for t in fit.space.terms)
 
 
 START_PROBE = (1e-3, 1e-3, 1e-2, 1e-2)  # rad, rad, rad/s, rad/s: the start state's finite differences
@@ -187,9 +205,12 @@ def _describe_residual(gaps, states, trials, noise: float, check: dict) -> dict:
             "excess_rms_deg": check["excess_rms_deg"], "ratio_to_noise": float(np.sqrt(check["variance_ratio"]))}
 
 
-def _propose(engine: Engine, model: Subject, final: Fit, trials, violations, alpha: float, progress) -> dict:
-    """A term from the data (`term`), refitted by simulation and tested as a candidate effect is.
-    Up to `TERM_ROUNDS` regressions: a second one on the residual the first term leaves."""
+def _propose(engine: Engine, model: Subject, final: Fit, trials, violations, alpha: float,
+             progress) -> tuple[dict, Fit | None]:
+    """A term from the data (`term`), refitted by simulation and tested as a candidate effect is;
+    passing, refitted and tested in its model form (`_model_form`). Up to `TERM_ROUNDS`
+    regressions: a second one on the residual the first term leaves. (The report's entry, the
+    model-form fit whose `subject_at` is M2 when the term passed in both forms, else None.)"""
     space = final.space
     values = np.array(final.values, dtype=float)
     reset = [v["parameter"] for v in violations]
@@ -222,18 +243,32 @@ def _propose(engine: Engine, model: Subject, final: Fit, trials, violations, alp
     if fit is None:
         out["reasons"] = ["the sparse regression keeps no feature (none predicts the residual of a trial "
                           "from the others better than zero)"]
-        return out
+        return out, None
+    out.update(_term_test(engine, final, fit, term_space, terms, trials, alpha))
+    out["note"] = ("features evaluated along the measured (filtered) trajectory, entering the simulation as a "
+                   "torque input; a term that passes is refitted and tested in its model form (model_form: the "
+                   "subject file's [[terms]], features of the simulated state) and written into M2 if it passes there")
+    model_fit = None
+    if out["passes"]:
+        out["model_form"], model_fit = _model_form(engine, model, final, trials, terms, fit.as_dict(), alpha, progress)
+    return out, model_fit
+
+
+def _term_test(engine: Engine, final: Fit, fit: Fit, term_space, terms, trials, alpha: float) -> dict:
+    """The held-out test of a candidate effect, of `terms` fitted in `term_space` (`fit`)
+    against the model without them (`final`): significance, identifiability, held-out gain."""
     statistic, p_value = likelihood_ratio_test(final.sse, fit.sse, fit.effective_n, 0, len(terms))
     fit.heldout = heldout_residuals(engine, fit, trials, term_space.without_terms(term_space.start_from(final.as_dict())))
     gain = 1.0 - fit.heldout_sse / final.heldout_sse
     intervals = fit.intervals()
     fitted = fit.as_dict()
     first = len(term_space.parameters) - len(terms)
+    found = []
     for k, term in enumerate(terms):
         low, high = intervals[first + k]
-        out["terms"].append({"joint": term.joint, "feature": term.feature, "unit": term.unit,
-                             "coefficient": fitted[term.parameter], "ci95": [float(low), float(high)]})
-    identifiable = all(not (t["ci95"][0] <= 0.0 <= t["ci95"][1]) for t in out["terms"])
+        found.append({"joint": term.joint, "feature": term.feature, "unit": term.unit,
+                      "coefficient": fitted[term.parameter], "ci95": [float(low), float(high)]})
+    identifiable = all(not (t["ci95"][0] <= 0.0 <= t["ci95"][1]) for t in found)
     reasons = []
     if not p_value < alpha:
         reasons.append(f"not significant (p = {p_value:.2g}, needed < {alpha:.2g})")
@@ -243,12 +278,27 @@ def _propose(engine: Engine, model: Subject, final: Fit, trials, violations, alp
         reasons.append(f"held-out error down by {100 * gain:.1f} %, needed {100 * MIN_HELDOUT_GAIN:.0f} %")
     check = noise_test([t.name for t in trials], start_corrected(engine, term_space, fit.values, trials, fit.residuals),
                        pooled_noise(fit.residuals))
-    out.update({"equation": equation(terms, fitted), "lr_statistic": statistic, "p_value": p_value,
-                "heldout_gain": gain, "heldout_rms_deg": fit.heldout_rms_deg, "fit_rms_deg": fit.rms_deg,
-                "identifiable": identifiable, "passes": not reasons, "reasons": reasons,
-                "violations_with_term": prior.violations(term_space, fit.values),
-                "residual_consistent_with_noise": check["consistent"], "excess_rms_deg": check["excess_rms_deg"],
-                "base_with_term": {n: v for n, v in fitted.items() if n.startswith("base.")},
-                "note": "features evaluated along the measured (filtered) trajectory, entering the simulation as a "
-                        "torque input; not written into the model file (it has no form for a free term)"})
-    return out
+    return {"terms": found, "equation": equation(terms, fitted), "lr_statistic": statistic, "p_value": p_value,
+            "heldout_gain": gain, "heldout_rms_deg": fit.heldout_rms_deg, "fit_rms_deg": fit.rms_deg,
+            "identifiable": identifiable, "passes": not reasons, "reasons": reasons,
+            "violations_with_term": prior.violations(term_space, fit.values),
+            "residual_consistent_with_noise": check["consistent"], "excess_rms_deg": check["excess_rms_deg"],
+            "base_with_term": {n: v for n, v in fitted.items() if n.startswith("base.")}}
+
+
+def _model_form(engine: Engine, model: Subject, final: Fit, trials, terms, fitted: dict, alpha: float,
+                progress) -> tuple[dict, Fit | None]:
+    """A term that passed with its features along the measured trajectory, refitted in its model
+    form (`ModelTermSpace`: the features of the simulated state, as M2 will simulate it) from
+    that fit and tested again (`_term_test`): (its test, with "written", and the fit whose
+    `subject_at` is M2 when it passes; else None)."""
+    unwritable = sorted({t.feature for t in terms if t.feature not in WRITABLE})
+    if unwritable:
+        return {"written": False, "reasons": [f"{', '.join(unwritable)}: no model form (a subject file's [[terms]] "
+                                              f"takes {', '.join(WRITABLE)})"]}, None
+    progress(f"term: {', '.join(t.parameter for t in terms)} refitted in model form (features of the simulated state)")
+    terms = [dataclasses.replace(t, coefficient=fitted[t.parameter]) for t in terms]
+    space = ModelTermSpace(model, final.space.effects, terms, refit_base=final.space.has_base)
+    fit = fit_space(engine, space, trials, space.start_from(fitted))
+    test = _term_test(engine, final, fit, space, terms, trials, alpha)
+    return {**test, "written": test["passes"]}, fit if test["passes"] else None

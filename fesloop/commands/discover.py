@@ -6,7 +6,9 @@ model is missing, add it, and show the gap shrink.
 
 Trials are CSV trial files or recorded MCAP sessions (at least two: an effect is scored on the
 trials it was not fitted to). M2 is a valid subject file: M with the effects found as
-``[effects.*]`` tables and the refitted base parameters; M itself when nothing is found. The
+``[effects.*]`` tables and the refitted base parameters, and a term proposed from the data as
+``[[terms]]`` when it passes the held-out test (also in its model form); M itself when nothing
+is found. The
 verdict (R.json's ``effect``, the summary's first line) is the effect named, ``none`` (the
 residual is the noise and the base parameters within their prior) or ``unexplained`` (with
 where, the prior violations and a term proposed from the data).
@@ -126,8 +128,9 @@ def _print_summary(report: dict, discovery, report_path: Path) -> None:
              f"({check['noise_deg']:.2f} deg): RMS {check['rms_deg']:.2f} deg, {check['excess_rms_deg']:.2f} deg above it; "
              f"variance p = {check['variance_p']:.2g}, whiteness p = {check['whiteness_p']:.2g}, each needed >= "
              f"{check['level'] / 2:g}")
-    if effects:
-        headline = f"{', '.join(effects)} (named)"
+    named = [e for e in effects if not e.startswith("term:")]
+    if named:
+        headline = f"{', '.join(named)} (named)"
     elif verdict == "none":
         headline = "none: no missing effect; the result explains the trials down to the noise"
     else:
@@ -154,7 +157,15 @@ def _print_summary(report: dict, discovery, report_path: Path) -> None:
         for joint, text in equations.items():
             print(f"  proposed term at the {joint}: {text}")
         state = "passes the held-out test" if term["passes"] else "; ".join(term["reasons"])
-        print(f"  proposed term: {state} (not written into {report['out']}: a new effect needs its own form)")
+        form = term.get("model_form")
+        if form is None:
+            print(f"  proposed term: {state} (not written into {report['out']})")
+        elif form["written"]:
+            print(f"  proposed term: {state}, also in model form (held-out error down by "
+                  f"{100 * form['heldout_gain']:.1f} %): written into {report['out']} as [[terms]]")
+        else:
+            print(f"  proposed term: {state}; in model form: {'; '.join(form['reasons'])} (not written into "
+                  f"{report['out']})")
     for round_ in report["rounds"]:
         print(f"  round {round_['index']}: {round_['winner'] or 'nothing added'}"
               + (f" ({round_['note']})" if round_["note"] else ""))

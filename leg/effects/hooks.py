@@ -11,6 +11,7 @@ array copies or slice assignments); scalars and writes into the arrays they get 
 
 import numba
 
+from fesloop.leg import terms
 from fesloop.leg.effects import (fatigue, fatigue_reserve, joint_friction, passive_hysteresis,
                                   recruitment_nonlinearity, stretch_reflex)
 
@@ -45,7 +46,8 @@ def gain(codes, par_offsets, state_offsets, epar, x, m, a):
 
 @_jit
 def torque(codes, par_offsets, state_offsets, epar, x, p):
-    """The effects' summed torques (hip, knee), flexion direction, N m; p: the base parameters."""
+    """The effects' and the free terms' (`fesloop.leg.terms`) summed torques (hip, knee),
+    flexion direction, N m; p: the base parameters."""
     hip, knee = 0.0, 0.0
     for i in range(codes.size):
         if codes[i] == joint_friction.CODE:
@@ -54,6 +56,8 @@ def torque(codes, par_offsets, state_offsets, epar, x, p):
             h, k = stretch_reflex.torque(epar, par_offsets[i], x, state_offsets[i])
         elif codes[i] == passive_hysteresis.CODE:
             h, k = passive_hysteresis.torque(epar, par_offsets[i], x, state_offsets[i], p)
+        elif codes[i] == terms.CODE:
+            h, k = terms.torque(epar, par_offsets[i], x)
         else:
             continue
         hip += h
