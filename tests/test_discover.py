@@ -154,14 +154,16 @@ def test_a_velocity_dependent_effect_the_base_refit_absorbs_is_unexplained_never
     its start here), no candidate passes, and discover once answered "none". Now: the residual
     fails the noise test, the viscosity's prior violation is reported as a velocity-dependent
     torque's evidence, and a term proposed from the data (the friction's tanh at the hip, -2.5 N m
-    in the truth) passes the held-out test: `unexplained` plus the term, never `none`."""
-    fit, _ = hidden_legs.make_trials("joint_friction", 0, tmp_path / "trials")
+    in the truth) passes the held-out test, also refitted in its model form, and is written into
+    M2 as [[terms]]: `unexplained` plus the term, never `none`; M2 shrinks the held-out gap."""
+    fit, heldout = hidden_legs.make_trials("joint_friction", 0, tmp_path / "trials")
     fit = [p for p in fit if p.stem in ABSORBED_TRIALS]
     out, report = tmp_path / "M2.toml", tmp_path / "R.json"
     completed = cli("discover", "--out", out, "--report", report, "--candidates", "fatigue", "--", *fit)
     assert completed.returncode == 0, completed.stderr + completed.stdout
     data = json.loads(report.read_text(encoding="utf-8"))
-    assert data["effect"] == "unexplained" and data["effects"] == []
+    assert data["effect"] == "unexplained" and "term:hip:direction" in data["effects"], data["effects"]
+    assert all(e.startswith("term:") for e in data["effects"])  # no catalogue effect named
     assert not data["noise_test"]["consistent"] and data["noise_test"]["excess_rms_deg"] > 0.5
     absorbed = [v for v in data["prior_violations"] if v["parameter"].endswith("_viscosity")]
     assert absorbed and all(v["z"] > 3 and v["mimics"] == "velocity-dependent torque" and "joint_friction" in v["effects"]
@@ -175,15 +177,33 @@ def test_a_velocity_dependent_effect_the_base_refit_absorbs_is_unexplained_never
     assert -3.2 < hip[0]["coefficient"] < -1.5 and hip[0]["ci95"][1] < 0.0, hip
     assert "tanh(omega_hip / 0.05 rad/s)" in term["equation"]["hip"] and "N m" in term["equation"]["hip"]
     assert term["heldout_gain"] >= 0.05 and term["p_value"] < 0.01
+    # refitted in its model form (the features of the simulated state), it passes again
+    form = term["model_form"]
+    modelled = [t for t in form["terms"] if t["joint"] == "hip" and t["feature"] == "direction"]
+    assert form["written"] and form["passes"] and len(modelled) == 1, form
+    assert -3.2 < modelled[0]["coefficient"] < -1.5 and modelled[0]["ci95"][1] < 0.0, modelled
+    assert form["heldout_gain"] >= 0.05 and form["p_value"] < 0.01
     text = completed.stdout
     assert text.startswith("discover: unexplained") and "no missing effect" not in text
     assert "prior violated: base." in text and "proposed term at the hip: tau_hip = " in text
-    # nothing was added: M2 reads back (tomllib) as the given model
+    assert f"written into {out} as [[terms]]" in text
+    # M2 holds the terms as [[terms]] (tomllib reads them as written), no catalogue effect
     from fesloop.leg import load_subject
-    from fesloop.leg.subject_file import parse_subject
 
-    assert "effects" not in tomllib.loads(out.read_text(encoding="utf-8"))
-    assert parse_subject(tomllib.loads(out.read_text(encoding="utf-8"))) == load_subject("default")
+    written = tomllib.loads(out.read_text(encoding="utf-8"))
+    assert "effects" not in written
+    assert [(t["joint"], t["feature"]) for t in written["terms"]] == [(t["joint"], t["feature"]) for t in form["terms"]]
+    assert [t["coefficient"] for t in written["terms"]] == pytest.approx([t["coefficient"] for t in form["terms"]])
+    m2 = load_subject(out)
+    assert [f"term:{t.joint}:{t.feature}" for t in m2.terms] == data["effects"]
+    # simulated on the held-out trials (never given to discover) M2 shrinks the gap, and the
+    # term is what shrinks it: M2 without it is worse
+    import dataclasses
+
+    given, result = _gap_deg(load_subject("default"), heldout), _gap_deg(m2, heldout)
+    without = _gap_deg(dataclasses.replace(m2, terms=()), heldout)
+    print(f"held-out gap: given {given:.3f} deg, M2 {result:.3f} deg, M2 without its terms {without:.3f} deg")
+    assert result < 0.5 * given and result < without, (given, result, without)  # 5.7 -> 0.52 deg here
 
 
 def test_leave_one_trial_out_by_one_step_agrees_with_true_refits(tmp_path):

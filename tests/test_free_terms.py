@@ -145,3 +145,28 @@ def test_a_bad_term_is_exit_2_and_one_line_naming_the_file_and_key(repo, tmp_pat
     assert main(["simulate", "--model", str(model), "--trial", str(tmp_path / "t.csv")]) == 2
     err = capsys.readouterr().err
     assert f"{model}: {expected}" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_discovers_model_form_of_a_term_simulates_as_the_subject_file_it_writes(default_subject, tmp_path):
+    """`ModelTermSpace` (what discover refits a passing term in) at some values, through the
+    integrator's vectors, against `simulate` of the subject file its `subject_at` writes."""
+    from fesloop.analysis.discover.engine import Engine, prepare
+    from fesloop.analysis.discover.term import ModelTermSpace, Term
+
+    subject = default_subject.with_effect(EffectConfig("fatigue"))
+    space = ModelTermSpace(subject, ("joint_friction",), [Term("hip", "direction", -1.0), Term("knee", "velocity", -0.2)])
+    values = space.start.copy()
+    values[space.index("base.knee_viscosity")] = 0.5
+    values[space.index("joint_friction.knee_torque")] = 0.4
+    values[space.index("term.hip.direction")] = -1.7
+    values[space.index("term.knee.velocity")] = -0.3
+    written = save_subject(space.subject_at(values), tmp_path / "M2.toml")
+    m2 = load_subject(written)
+    assert m2.terms == (FreeTerm("hip", "direction", -1.7), FreeTerm("knee", "velocity", -0.3))
+    assert m2.passive.knee.viscosity == 0.5 and m2.effect("joint_friction").value("knee_torque", 0) == 0.4
+    trial = _trial(6.0, bursts=True)
+    with Engine(1) as engine:
+        angles, nothing = engine.run([(space, values, prepare(trial)), (space, space.without_terms(values), prepare(trial))],
+                                     max_step=2.5e-3)
+    np.testing.assert_allclose(angles, simulate(m2, trial).states[:, :2], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(nothing, simulate(dataclasses.replace(m2, terms=()), trial).states[:, :2], rtol=0, atol=1e-12)

@@ -65,8 +65,10 @@ def test_the_written_file_follows_the_declared_schema(default_subject):
     text = dump_subject(subject)
     assert parse_subject(tomllib.loads(text)) == subject
     document = tomlkit.parse(text)
-    # every declared table, in order ([uncertainty] only when the subject has standard errors)
-    assert list(document) == [field.name for field in mi.type_info(SubjectTable).fields if field.name != "uncertainty"]
+    # every declared table, in order ([uncertainty] only when the subject has standard errors,
+    # [[terms]] only when it has free terms: tests/test_free_terms.py)
+    assert list(document) == [field.name for field in mi.type_info(SubjectTable).fields
+                              if field.name not in ("uncertainty", "terms")]
     assert list(document["effects"]) == ["stretch_reflex", "joint_friction"]  # not the registry's order
     for table, kind in ((document["shank"], SegmentTable), (document["muscles"]["knee_extensor"], MuscleTable)):
         assert list(table) == [field.name for field in mi.type_info(kind).fields]

@@ -15,7 +15,8 @@ __all__ = ["draw_figures"]
 
 
 def _label(discovery) -> str:
-    return " + ".join(discovery.effects) if discovery.effects else "none found"
+    added = tuple(discovery.effects) + tuple(discovery.terms_added)
+    return " + ".join(added) if added else "none found"
 
 
 def plot_angles(discovery, path: Path) -> Path:

@@ -51,7 +51,10 @@ SMOOTHING_S = 0.21
 """Savitzky-Golay window (quadratic) for the measured angles and their velocity, s: 21 samples at
 100 Hz leave 0.03 rad/s of 0.5 deg noise in the velocity; the legs' swings (1-3 Hz) pass."""
 
-_SIGN_VELOCITY = 0.05  # rad/s: the smoothed sign's width, as the catalogue's friction uses
+WRITABLE = free_terms.FEATURE_NAMES
+"""Features a subject file's ``[[terms]]`` can hold (evaluated on the simulated state)."""
+
+_SIGN_VELOCITY = free_terms.SIGN_VELOCITY  # rad/s: the smoothed sign's width, as the model's term uses
 _PROBE_NM = 0.5  # N m: the torque, at one SD of a feature, whose effect on the angles is its column
 
 # name, unit, symbol (with {j} for the joint): per joint, of its own state, muscles and stimulation;
