@@ -108,7 +108,8 @@ def simulate_batch(subjects: Subject | Sequence[Subject], trials: Trial | Sequen
 
     Give one subject and N trials, N subjects and one trial, or N of each (paired). All
     subjects must list the same effects in the same order; all trials must share one time
-    grid. Returns states (N, n_samples, nx), each member as `simulate` would give it.
+    grid; as many free terms (each its own joint and feature). Returns states (N, n_samples,
+    nx), each member as `simulate` would give it.
     """
     subjects = [subjects] if isinstance(subjects, Subject) else list(subjects)
     trials = [trials] if isinstance(trials, Trial) else list(trials)
@@ -119,6 +120,8 @@ def simulate_batch(subjects: Subject | Sequence[Subject], trials: Trial | Sequen
     for subject in subjects:
         if tuple(e.name for e in subject.effects) != effect_names:
             raise ValueError("simulate_batch: every subject must list the same effects in the same order")
+        if len(subject.terms) != len(subjects[0].terms):  # a term's joint and feature are its parameters
+            raise ValueError("simulate_batch: every subject must have as many free terms")
     time = np.ascontiguousarray(trials[0].time, dtype=float)
     for trial in trials:
         if trial.time.shape != time.shape or not np.array_equal(trial.time, time):

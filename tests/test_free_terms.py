@@ -170,3 +170,15 @@ def test_discovers_model_form_of_a_term_simulates_as_the_subject_file_it_writes(
                                      max_step=2.5e-3)
     np.testing.assert_allclose(angles, simulate(m2, trial).states[:, :2], rtol=0, atol=1e-12)
     np.testing.assert_allclose(nothing, simulate(dataclasses.replace(m2, terms=()), trial).states[:, :2], rtol=0, atol=1e-12)
+
+
+def test_a_batch_of_subjects_with_different_terms_simulates_each_as_alone(default_subject):
+    from fesloop.leg import simulate_batch
+
+    trial = _trial(3.0, bursts=True)
+    subjects = [_with(default_subject, FreeTerm("hip", "direction", -1.0)), _with(default_subject, FreeTerm("knee", "bias", 0.5))]
+    batch = simulate_batch(subjects, trial)
+    for states, subject in zip(batch, subjects):
+        np.testing.assert_allclose(states, simulate(subject, trial).states, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="as many free terms"):
+        simulate_batch([subjects[0], default_subject], trial)
