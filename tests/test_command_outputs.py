@@ -5,10 +5,11 @@ matplotlib's PNG reader), and compared with what the command meant to write.
 What other tests already read back with a standard reader is left to them: `fesloop fit`'s
 subject and JSON (test_identify, tomllib and json), `report`'s JSON and figures (test_report),
 `animate`'s GIF (test_animation, PIL), `emulate`'s pulse log (test_rehastim2_emulator, csv),
-`replay`'s summary (test_replay), `tune`'s JSON (test_tuning). Here: `simulate`'s three files;
-`demo` (the `run` session's MCAP and summary, and demo's figure) and `report` on that recording;
-`fit`'s figure; `tune`'s figures; `discover`'s subject, report and figures. (`node` writes
-what `run` does, through the same recorder; `swap` writes no file.)
+`replay`'s summary (test_replay), `tune`'s JSON and figures (test_tuning, json and matplotlib's
+PNG reader: one tune run). Here: `simulate`'s three files; `demo` (the `run` session's MCAP and
+summary, and demo's figure) and `report` on that recording; `fit`'s figure; `discover`'s
+subject, report and figures. (`node` writes what `run` does, through the same recorder; `swap`
+writes no file.)
 """
 
 from __future__ import annotations
@@ -156,7 +157,7 @@ def test_report_of_the_recording_reads_back(demo_session, tmp_path, capsys):
         _assert_figure(path)
 
 
-# --- fit, tune and discover --------------------------------------------------------------------
+# --- fit and discover --------------------------------------------------------------------------
 
 def test_fit_writes_a_figure_matplotlib_reads(tmp_path, capsys):
     from fesloop.analysis.identify import joint as J
@@ -176,22 +177,6 @@ def test_fit_writes_a_figure_matplotlib_reads(tmp_path, capsys):
     # data from the model itself: the fitted file, read by tomllib, keeps the model's stiffness
     fitted = tomllib.loads(out.read_text(encoding="utf-8"))["passive"]["knee"]["stiffness"]
     np.testing.assert_allclose(fitted, subject.passive.joint("knee").stiffness, rtol=1e-3, atol=1e-4)
-
-
-def test_tune_writes_figures_matplotlib_reads(tmp_path, capsys):
-    from session_configs import write_config
-
-    config = write_config(tmp_path, "tuned", duration_s=1.0, recorder=False)
-    out, figures = tmp_path / "tune.json", tmp_path / "figures"
-    _quiet_cli(["tune", config, "--joint", "knee", "--json", out, "--plot", figures], capsys)
-    assert sorted(p.name for p in figures.iterdir()) == ["bode.png", "step.png"]
-    for path in figures.iterdir():
-        _assert_figure(path)
-    knee = json.loads(out.read_text(encoding="utf-8"))["joints"]["knee"]
-    for side in ("proposed", "configured"):
-        metrics = knee[side]["metrics"]
-        assert metrics["crossover_hz"] == pytest.approx(metrics["crossover_rad_s"] / (2 * math.pi), rel=1e-12)
-        assert all(isinstance(v, float) and math.isfinite(v) for v in knee[side]["gains"].values())
 
 
 def test_discover_writes_a_subject_a_report_and_figures_standard_readers_read(tmp_path, capsys):

@@ -15,6 +15,7 @@ import math
 import control
 import numpy as np
 import pytest
+from matplotlib.image import imread
 
 from conftest import cli
 from session_configs import write_config
@@ -272,8 +273,17 @@ def test_cli_prints_the_table_and_writes_json_and_figures(work, knee_sine, tuned
     assert knee["proposed"]["gains"] == {"kp": proposed.kp, "ki": proposed.ki, "kd": proposed.kd}
     assert knee["configured"]["metrics"]["phase_margin_deg"] == pytest.approx(
         tuned.joints["knee"].configured_metrics.phase_margin_deg, rel=1e-9)
-    for name in ("bode.png", "step.png"):
-        assert (figures / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for side in ("proposed", "configured"):
+        metrics = knee[side]["metrics"]  # the crossover in Hz is the one in rad/s, not a second finding
+        assert metrics["crossover_hz"] == pytest.approx(metrics["crossover_rad_s"] / (2 * math.pi), rel=1e-12)
+        assert all(isinstance(v, float) and math.isfinite(v) for v in knee[side]["gains"].values())
+    # the figures, read back by matplotlib's PNG reader (the one tune run of the suite:
+    # test_command_outputs leaves tune's files to this test)
+    assert sorted(p.name for p in figures.iterdir()) == ["bode.png", "step.png"]
+    for path in figures.iterdir():
+        image = imread(path)
+        assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100, path
+        assert image[..., :3].std() > 0.01, f"{path}: the figure is blank"
 
 
 @pytest.mark.parametrize("extra, key", [
