@@ -217,13 +217,15 @@ def test_drop_model_fit_recovers_viscosity_and_stiffness(subject, case):
 
 
 def test_drop_intervals_cover_the_truth(subject):
+    """One draw of the coverage sweep (seed 200, the first of benchmarks/bench_identify.py's ten,
+    which must cover the truth in at least 80 % of 30 intervals; 97 % when it moved there): each
+    of the three 95 % intervals holds its truth, with no 5 % allowance (assert_recovered's)."""
     joint, held, values, _ = DROP_CASES["knee-supine"]
-    inside = []
-    for seed in range(10):
-        _, time, angle = drop_data(subject, "knee-supine", seed=200 + seed)
-        model = fit_drop(subject, joint, time, angle, other_angle=held).model
-        inside += [model.interval(n)[0] <= v <= model.interval(n)[1] for n, v in values.items()]
-    assert np.mean(inside) >= 0.8, f"95 % intervals covered the truth in only {np.mean(inside):.0%} of cases"
+    _, time, angle = drop_data(subject, "knee-supine", seed=200)
+    model = fit_drop(subject, joint, time, angle, other_angle=held).model
+    outside = {n: (v, model.interval(n)) for n, v in values.items()
+               if not model.interval(n)[0] <= v <= model.interval(n)[1]}
+    assert not outside, f"truth outside the 95 % interval: {outside}"
 
 
 def test_drop_fits_the_shank_inertia_when_the_stiffness_is_known(subject):
