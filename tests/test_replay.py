@@ -20,6 +20,7 @@ import pytest
 from mcap.reader import make_reader
 
 from bus_helpers import Peer, stop_node
+from conftest import cli
 from fesloop.nodes.bus import free_port
 from session_configs import write_config
 
@@ -229,8 +230,7 @@ def test_loop_repeats_until_interrupted(recording):
     (["--listen", "foo/bar"], "--listen foo/bar"),
 ])
 def test_bad_arguments_are_exit_2_naming_them(recording, args, named):
-    completed = subprocess.run([sys.executable, "-m", "fesloop.cli", "replay", recording, *args], capture_output=True,
-                               text=True, timeout=60)
+    completed = cli("replay", recording, *args)  # in this process: argparse's exit and ours, no interpreter start
     assert completed.returncode == 2, completed.stderr
     lines = completed.stderr.strip().splitlines()
     assert len(lines) == 1 and named in lines[0] and "Traceback" not in completed.stderr, lines
@@ -241,8 +241,11 @@ def test_bad_files_are_exit_2_naming_the_file(tmp_path, content):
     path = tmp_path / "bad.mcap"
     if content is not None:
         path.write_bytes(content)
-    completed = subprocess.run([sys.executable, "-m", "fesloop.cli", "replay", str(path)], capture_output=True,
-                               text=True, timeout=60)
+    if content is None:  # the commonest mistake through the console script itself, as a user meets it
+        completed = subprocess.run([sys.executable, "-m", "fesloop.cli", "replay", str(path)], capture_output=True,
+                                   text=True, timeout=60)
+    else:
+        completed = cli("replay", path)
     assert completed.returncode == 2, completed.stderr
     lines = completed.stderr.strip().splitlines()
     assert len(lines) == 1 and str(path) in lines[0] and "Traceback" not in completed.stderr, lines
