@@ -484,9 +484,9 @@ def test_bad_data_exits_2_with_one_line(bad_files, capsys, case):
 
 
 def test_bad_options_exit_2():
-    result = run_cli("fit", "pull", "x.csv", "--joint", "ankle")
+    result = cli("fit", "pull", "x.csv", "--joint", "ankle")  # argparse's exit 2, in this process
     assert result.returncode == 2 and "--joint" in result.stderr
-    result = run_cli("fit", "isokinetic", "x.csv", "--muscle", "quadriceps")
+    result = cli("fit", "isokinetic", "x.csv", "--muscle", "quadriceps")
     assert result.returncode == 2 and "--muscle" in result.stderr
     result = run_cli("fit", "pull", REPO / "missing.csv", "--joint", "knee")
     assert result.returncode == 2 and "missing.csv" in result.stderr and "not found" in result.stderr

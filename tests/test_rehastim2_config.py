@@ -3,7 +3,7 @@ config is parsed, exit 2 naming the key, before anything opens the port."""
 
 import pytest
 
-from conftest import run_cli
+from conftest import cli
 from session_configs import write_config
 
 from fesloop.nodes.rehastim2_backend import device_plan
@@ -30,7 +30,7 @@ BAD = [
 @pytest.mark.parametrize("table, message", BAD)
 def test_bad_rehastim2_config_is_exit_2_naming_the_key(tmp_path, table, message):
     config = write_config(tmp_path, backend="rehastim2", stimulator=table, duration_s=1.0)
-    done = run_cli("node", "stimulator", "--config", config, timeout=60)
+    done = cli("node", "stimulator", "--config", config)  # in this process: refused before anything opens
     assert done.returncode == 2
     assert done.stderr.strip() == f"fesloop node: error: {config}: {message}"
 

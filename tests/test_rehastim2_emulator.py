@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from conftest import run_cli
+from conftest import cli
 from fesloop.nodes.rehastim2_link import DeviceError, Rehastim2Link
 from fesloop.nodes.sciencemode2 import ChannelPulse
 
@@ -164,6 +164,6 @@ def test_faults(emulator, fault, reason):
 
 
 def test_bad_fault_is_exit_2():
-    done = run_cli("emulate", "rehastim2", "--fault", "melt@3", timeout=30)
+    done = cli("emulate", "rehastim2", "--fault", "melt@3")  # argparse refuses it, in this process
     assert done.returncode == 2
     assert done.stderr.strip().splitlines()[-1].startswith("fesloop emulate: error: --fault: fault 'melt@3': expected")
