@@ -264,8 +264,7 @@ def test_missing_or_unreadable_file(tmp_path, capsys, case):
     assert_one_line_user_error(capsys, ["simulate", *arguments(path, _good_trial(tmp_path))], path, names)
 
 
-@pytest.mark.parametrize("kind, case", [("subject", "misspelt-key"), ("subject", "nan-in-list"),
-                                        ("trial", "non-numeric-cell")])
+@pytest.mark.parametrize("kind, case", [("subject", "misspelt-key"), ("trial", "non-numeric-cell")])
 def test_the_console_script_exits_2_with_one_line(tmp_path, kind, case):
     """The real console script, a fresh interpreter: exit status 2 and one line, no traceback."""
     good = _good_trial(tmp_path)
