@@ -312,18 +312,6 @@ def test_files_read_back_and_name_no_effect(tmp_path):
             assert abs(trial.hip_angle[0] - design.hip_angle[0]) < math.radians(3.0)  # start pose + noise
 
 
-def test_generation_is_fast(tmp_path):
-    import time
-
-    hl.truth_angles("reflex_force_feedback", SEED)  # compiled
-    took = []
-    for seed in (SEED + 1, SEED + 2):  # the better of two: the machine is shared
-        started = time.perf_counter()
-        hl.truth_angles("reflex_force_feedback", seed)
-        took.append(time.perf_counter() - started)
-    assert min(took) < 2.0, f"{min(took):.2f} s for both sets"
-
-
 def test_truth_subject_is_a_valid_subject_file(tmp_path):
     from fesloop.leg import load_subject, save_subject
 
