@@ -99,9 +99,9 @@ def bare_ring(hops: int, realtime_priority: int, count: int, period_s: float = 0
     import zenoh
 
     from fesloop.nodes.bus import ZenohSettings, free_ports, zenoh_config
-    from fesloop.nodes.scheduling import schedule_loop
+    from fesloop.nodes.scheduling import schedule_loop, use_normal_scheduler
 
-    schedule_loop(realtime_priority)  # as the nodes do; this process runs nothing else afterwards
+    schedule_loop(realtime_priority)  # as the nodes do; undone at the end (see below)
     ports = free_ports(hops)
     endpoints = [f"tcp/127.0.0.1:{port}" for port in ports]
     with zenoh.open(zenoh_config(ZenohSettings(listen=(endpoints[0],), gossip=False))) as session:
@@ -147,6 +147,9 @@ def bare_ring(hops: int, realtime_priority: int, count: int, period_s: float = 0
                     relay.kill()
             back.undeclare()
             pub.undeclare()
+    # this process also launches the sessions (in-process, or `fesloop run` as a child): they
+    # must not inherit SCHED_FIFO, which a launcher and a recorder started from a shell never have
+    use_normal_scheduler()
     values = np.array(rtts) / 1e3
     return {"samples": int(values.size), "p50_us": float(np.percentile(values, 50)),
             "p99_us": float(np.percentile(values, 99)), "max_us": float(values.max()),

@@ -10,9 +10,10 @@ A node declares its ports as message types (`PORTS`); their keys come from
     deactivate  in `finally`, whatever ended the loop (SIGTERM, SIGINT, an exception): the
                 stimulator publishes zero on every channel; every node its final diagnostics
 
-`run_node` does the part every node does alike (signals, SCHED_FIFO via
-`fesloop.nodes.scheduling` before the session opens so that Zenoh's threads inherit it, the
-frozen start-up heap, the `with`, diagnostics once a second, the `finally`); `Outlet` publishes
+`run_node` does the part every node does alike (signals, the node built under the normal
+scheduler and then SCHED_FIFO via `fesloop.nodes.scheduling` before the session opens so that
+Zenoh's threads inherit it, the frozen start-up heap, its memory locked, the `with`,
+diagnostics once a second, the `finally`); `Outlet` publishes
 a step's messages with `seq` (+1 per message on each topic) and `stamp_ns` (the wall clock as
 it leaves) set. How each input is read is the node's choice (`LoopNode.answers`, see
 `fesloop.nodes.bus`).
@@ -33,7 +34,7 @@ from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import SessionConfig
 from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
 from fesloop.nodes.provenance import session_key
-from fesloop.nodes.scheduling import schedule_loop
+from fesloop.nodes.scheduling import lock_memory, schedule_loop, use_normal_scheduler
 
 __all__ = ["Ports", "PORTS", "START_ORDER", "peers_of", "Outlet", "stamped", "LoopNode", "run_node"]
 
@@ -178,10 +179,15 @@ def run_node(node_class: type[LoopNode], config: SessionConfig) -> int:
     """Run one node of the loop to its end: configure, activate, update until done or asked to
     stop (SIGINT, SIGTERM), deactivate and the final diagnostics in `finally`."""
     stop = stop_on_signals()
-    realtime_priority = schedule_loop(config.realtime_priority)  # before the Zenoh session: its threads inherit it
-    node = node_class(config, stop, realtime_priority)
+    # built under the normal scheduler: a node's start-up takes a CPU for a second or more, which
+    # under SCHED_FIFO it would take from a running loop (see fesloop.nodes.scheduling)
+    use_normal_scheduler()
+    node = node_class(config, stop)
     # before our liveliness token tells the plant to start: a full collection takes 20-60 ms
     freeze_startup_heap()
+    # SCHED_FIFO once built, and before the Zenoh session: its threads inherit it
+    node.realtime_priority = schedule_loop(config.realtime_priority)
+    lock_memory()
     with node.bus_for(config) as bus:
         node.activate(bus)
         bus.declare_alive()  # only now: activate may open a device the plant must not start without

@@ -11,8 +11,14 @@ that never arrived, from the senders' seq gaps; ``rejected`` = 0 (an undecodable
 recorded raw, never dropped); ``period`` = time between the loop's wake-ups (a stall shows as
 ``max_us``); ``counters``: ``written``, ``undecodable``, ``unstamped``, ``missing``,
 ``out_of_order`` in total and per topic (``written/joint_state``, ...), ``max_backlog`` (the
-most samples found waiting at one look, at most `BATCH`) and ``flushes``. From the joint states,
+most samples found waiting at one look, at most `BATCH`), ``flushes`` and ``realtime_priority``
+(the SCHED_FIFO priority it runs at, 0: normal; see Scheduling below). From the joint states,
 the stimulation and the reference it also records the leg for Foxglove's 3D panel (`scene_taps`).
+
+Scheduling: once started, the recorder runs one SCHED_FIFO priority below the loop's nodes
+(``realtime_priority`` - 1) where permitted, else under the normal scheduler, whatever it was
+started with (`fesloop.nodes.scheduling.schedule_below_loop`): the loop's nodes preempt it, and
+normal tasks do not starve it.
 
 Stopping (SIGINT/SIGTERM, or `stop` set by an in-process caller) loses nothing that reached
 the recorder: it keeps receiving until the bus has been quiet for ``LINGER_QUIET_S`` (at most
@@ -42,6 +48,7 @@ from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import RecorderSettings, SessionConfig, load_session
 from fesloop.nodes.lifecycle import freeze_startup_heap
 from fesloop.nodes.recording import RecordingWriteError, SessionWriter, check_recording_space, estimated_size_bytes
+from fesloop.nodes.scheduling import current_priority, schedule_below_loop
 
 __all__ = ["run_recorder", "Recorder", "NODE_NAME", "LINGER_QUIET_S", "LINGER_MAX_S", "DIAGNOSTICS_PERIOD_S",
            "DRAIN_PERIOD_S", "RECORDING_TO", "RECORDING_DONE", "EXIT_WRITE_ERROR"]
@@ -159,6 +166,7 @@ class Recorder:
                 if value or key == "written":
                     counters[f"{key}/{relative}"] = value
         counters["max_backlog"] = self.max_backlog
+        counters["realtime_priority"] = current_priority()  # of this thread: one below the loop's, or 0
         counters["flushes"] = self.writer.flushes
         message = Diagnostics(seq=self._seq, stamp_ns=time.time_ns(), node=NODE_NAME, period=stats, late=0,
                               missed=counters["missing"], rejected=0, counters=counters)
@@ -198,6 +206,9 @@ def _record(config: SessionConfig, settings: RecorderSettings, stop: threading.E
         previous = _install_signal_handlers(stop)
         # before our liveliness token tells the plant to start: a full collection takes 20-80 ms
         freeze_startup_heap()
+        # below the loop's nodes, before the session opens (its threads inherit it): a flush takes
+        # a CPU for milliseconds, which must never be theirs (see fesloop.nodes.scheduling)
+        schedule_below_loop(config.realtime_priority)
         try:
             with bus:
                 recorder = Recorder(writer, bus, scene_taps(writer, config, out))

@@ -29,6 +29,31 @@ it, 634 and 2339 us without; in lockstep the rate did not change measurably at l
 
 It is set before the Zenoh session opens, so Zenoh's threads (created later) inherit it. Where
 the kernel refuses or does not know the call, nothing changes (the function returns False).
+
+What else shares the CPUs with the loop (measured here, realtime 500 Hz with the recorder, a
+SCHED_FIFO 99 probe thread beside it):
+- A node's start-up (imports done, then its model, numba's cached code, the first collection)
+  takes a CPU for a second or more. Run under SCHED_FIFO it takes it from whatever loop is
+  running (another session's, on a shared machine), and three nodes starting at once keep both
+  CPUs in SCHED_FIFO long enough for Linux's real-time throttling (`sched_rt_runtime_us`) to
+  stop every SCHED_FIFO thread of a CPU for the rest of its second: the probe, at priority 99,
+  overslept by 99 ms as a session started. So `fesloop.nodes.node.run_node` builds the node
+  under the normal scheduler and asks for SCHED_FIFO only once it is built, just before its
+  Zenoh session opens.
+- The recorder compresses and writes a chunk at every flush (up to a few ms of CPU). Started by
+  a SCHED_FIFO process (a benchmark, `chrt -f 50 fesloop run`), it inherited the loop's own
+  priority, and under SCHED_FIFO a thread of equal priority is never preempted: the loop's
+  nodes waited for it. `schedule_below_loop` puts it one priority below the loop, so that the
+  loop's nodes preempt it the moment they wake and normal tasks still cannot starve it (a
+  recorder that falls behind fills its channel, and then Zenoh makes the senders wait up to
+  `WAIT_BEFORE_DROP_US` in `put`).
+- `lock_memory`: a page the kernel took back (this machine runs DAMON, which pages out file
+  pages unused for a minute) costs a major page fault, a disk read, when the loop touches it
+  again (the plant had 15 in a 25 s session).
+- What none of this removes: the probe alone, with nothing of ours running, oversleeps by 1-3 ms
+  every few seconds (the machine's; a virtual machine's CPUs are not always its own), and more
+  (5-16 ms) while other work loads the machine; a stall on the CPU that carries the tick is a
+  late tick at 500 Hz and above.
 """
 
 from __future__ import annotations
@@ -38,8 +63,8 @@ import os
 import platform
 import threading
 
-__all__ = ["schedule_loop", "realtime_permitted", "use_realtime_priority", "prefer_short_waits", "describe",
-           "SLICE_S", "MAX_PRIORITY"]
+__all__ = ["schedule_loop", "schedule_below_loop", "realtime_permitted", "use_realtime_priority",
+           "use_normal_scheduler", "prefer_short_waits", "lock_memory", "current_priority", "describe", "SLICE_S", "MAX_PRIORITY"]
 
 SLICE_S = 100e-6  # the shortest request Linux accepts
 MAX_PRIORITY = 99  # SCHED_FIFO priorities are 1-99 on Linux
@@ -84,6 +109,65 @@ def use_realtime_priority(priority: int) -> bool:
     return True
 
 
+def use_normal_scheduler() -> bool:
+    """Put the calling thread, and the threads it starts later, under the normal scheduler if it
+    runs under a real-time policy (inherited from a SCHED_FIFO parent). True if it is normal now."""
+    if not hasattr(os, "sched_getscheduler"):
+        return False
+    try:
+        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # lowering needs no privilege
+    except OSError:
+        return False
+    return True
+
+
+def schedule_below_loop(loop_priority: int) -> int:
+    """Schedule a thread that serves the loop and must never delay it (the recorder; before its
+    Zenoh session opens): SCHED_FIFO one below `loop_priority` where permitted, else, and with a
+    loop priority of 0 or 1, the normal scheduler, set explicitly rather than inherited. Returns
+    the SCHED_FIFO priority obtained, 0 for the normal scheduler."""
+    below = loop_priority - 1
+    if below >= 1 and use_realtime_priority(below):
+        return below
+    use_normal_scheduler()
+    return 0
+
+
+_MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
+_CAP_IPC_LOCK = 14
+
+
+def lock_memory() -> bool:
+    """Keep the pages this process has, and every page it touches from now on, in RAM
+    (``mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)``: locked as they are faulted in, so that
+    nothing untouched is read in or allocated for it). Only where it cannot make a later
+    allocation fail: with CAP_IPC_LOCK or no RLIMIT_MEMLOCK (under a limit, MCL_FUTURE fails
+    every allocation past it). True if the kernel took it."""
+    import resource
+
+    try:
+        soft, _ = resource.getrlimit(resource.RLIMIT_MEMLOCK)
+        if soft != resource.RLIM_INFINITY and not _has_capability(_CAP_IPC_LOCK):
+            return False
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) == 0
+    except (OSError, AttributeError, ValueError):
+        return False
+
+
+def _has_capability(bit: int) -> bool:
+    """Whether this process has capability `bit` in its effective set (Linux, /proc)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("CapEff:"):
+                    return bool(int(line.split()[1], 16) >> bit & 1)
+    except (OSError, ValueError):
+        pass
+    return False
+
+
 def schedule_loop(priority: int) -> int:
     """Schedule a loop node's thread (before its Zenoh session opens: Zenoh's threads inherit
     it): SCHED_FIFO at `priority` where permitted, else short waits. Returns the SCHED_FIFO
@@ -102,6 +186,16 @@ def realtime_permitted(priority: int) -> bool:
     probe.start()
     probe.join()
     return bool(answer and answer[0])
+
+
+def current_priority() -> int:
+    """The SCHED_FIFO (or SCHED_RR) priority the calling thread runs at; 0 under any other policy."""
+    try:
+        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+            return os.sched_getparam(0).sched_priority
+    except (OSError, AttributeError):
+        pass
+    return 0
 
 
 def describe(priority: int) -> str:
