@@ -27,7 +27,27 @@ Prints every figure with its ratio to the floor measured in the same run, and th
 load average when it was measured (the machine may be shared); the last lines are issue 16's
 floors, each figure against its floor, MET or NOT MET.
 
-Measured here (2 shared cores, SCHED_FIFO 50, load 11-14 with other engineers' SCHED_FIFO
+Floor and loop are measured as from a shell: the floor's SCHED_FIFO is undone before the
+sessions start (the launcher, in-process or `fesloop run`, and the recorder inherited it before,
+so the recorder ran level with the loop's nodes).
+
+Measured here, realtime only, 60 s sessions, the same script against main's code (before) and
+this code (after: nodes built before they take SCHED_FIFO, the recorder receiving one priority
+below the loop and writing under the normal scheduler, memory locked (since taken out), the
+plant's spin 80 us under SCHED_FIFO), runs interleaved before, after, before, after on 2 shared cores at load
+9-18 (other engineers' fits and test suites, some with SCHED_FIFO sessions of their own; a
+FIFO-99 probe beside each run overslept by more than 1 ms 137-388 times, by up to 52-100 ms):
+500 Hz late 174 and 134 of 30001 before (0.58 %, 0.45 %), 103 after (0.34 %, load 18; the first
+after-run, without the spin and writer changes, 277); 1 kHz late 27 % and 32 % before, 21 %
+after (the second after-run's 1 kHz session ended with exit 1, not reproduced: a 30 s rerun
+finished, 47 % late at load 16); 100 Hz latency p99 4.6-5.0x the ping-pong's p99 in both, 3.5x
+once before; but at 100 Hz late 1 and 3 before, 18 and 17 after, and missed 0 and 0 before, 3
+and 8 after, with plant stalls of 48 and 80 ms after (6 and 22 ms before), unexplained. Late
+ticks at these loads are mostly the machine's: of the first 27 late ticks of a 25 s 500 Hz
+session (41 in all), 24 fell within 20 ms of a 5-16 ms stall of the FIFO-99 probe. Nothing of issue 16's realtime
+floors is met at these loads; an idle machine was not to be had.
+
+Measured earlier (2 shared cores, SCHED_FIFO 50, load 11-14 with other engineers' SCHED_FIFO
 sessions running: a FIFO-50 probe that only sleeps 1 ms overslept by up to 109 ms meanwhile, so
 the late ticks and the maxima are the machine's; read the ratios and the CPU), one run of
 60 s sessions: lockstep without the recorder 1687 ticks/s = 0.50x the ring's 3387 round trips/s;

@@ -12,7 +12,7 @@ A node declares its ports as message types (`PORTS`); their keys come from
 
 `run_node` does the part every node does alike (signals, the node built under the normal
 scheduler and then SCHED_FIFO via `fesloop.nodes.scheduling` before the session opens so that
-Zenoh's threads inherit it, the frozen start-up heap, its memory locked, the `with`,
+Zenoh's threads inherit it, the frozen start-up heap, the `with`,
 diagnostics once a second, the `finally`); `Outlet` publishes
 a step's messages with `seq` (+1 per message on each topic) and `stamp_ns` (the wall clock as
 it leaves) set. How each input is read is the node's choice (`LoopNode.answers`, see
@@ -34,7 +34,7 @@ from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import SessionConfig
 from fesloop.nodes.lifecycle import freeze_startup_heap, stop_on_signals
 from fesloop.nodes.provenance import session_key
-from fesloop.nodes.scheduling import lock_memory, schedule_loop, use_normal_scheduler
+from fesloop.nodes.scheduling import schedule_loop, use_normal_scheduler
 
 __all__ = ["Ports", "PORTS", "START_ORDER", "peers_of", "Outlet", "stamped", "LoopNode", "run_node"]
 
@@ -187,7 +187,6 @@ def run_node(node_class: type[LoopNode], config: SessionConfig) -> int:
     freeze_startup_heap()
     # SCHED_FIFO once built, and before the Zenoh session: its threads inherit it
     node.realtime_priority = schedule_loop(config.realtime_priority)
-    lock_memory()
     with node.bus_for(config) as bus:
         node.activate(bus)
         bus.declare_alive()  # only now: activate may open a device the plant must not start without

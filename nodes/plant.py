@@ -44,7 +44,13 @@ from fesloop.nodes.steps import PlantStep
 
 __all__ = ["run_plant", "PlantNode"]
 
-SPIN_NS = 200_000  # the last 0.2 ms before a realtime deadline is spun, not slept (sleep overshoots)
+# The last part before a realtime deadline is spun, not slept: a sleep overshoots. Under the
+# normal scheduler by up to a few hundred us (timer slack, the wait for a CPU); under SCHED_FIFO
+# (no timer slack, the CPU at once) measured here at load 13: p50 19 us, p99 45 us, p99.9 67 us
+# for a 0.5 ms sleep. A spin is CPU the loop's other nodes then lack on a 2-core machine: at
+# 1 kHz 0.2 ms of every tick was a fifth of a CPU.
+SPIN_NS = 200_000
+SPIN_FIFO_NS = 80_000
 
 
 class PlantNode(LoopNode):
@@ -76,6 +82,7 @@ class PlantNode(LoopNode):
         self.deviation_ns = array("q")
         self._interval_start = (0, 0, 0)  # where this interval's latencies, deviations and periods begin
         self.period_ns_target = int(round(1e9 / config.rate_hz))
+        self.spin_ns = SPIN_NS
 
     # --- messages ---------------------------------------------------------------------------
     def publish_state(self, state: JointState) -> None:
@@ -131,6 +138,7 @@ class PlantNode(LoopNode):
     # --- lifecycle: tick 0 on activation, one tick an update ----------------------------------
     def activate(self, bus) -> None:
         super().activate(bus)
+        self.spin_ns = SPIN_FIFO_NS if self.realtime_priority else SPIN_NS  # scheduled by now (run_node)
         self.started_unix = time.time()  # printed: benchmarks read the nodes' CPU over the loop's span
         self.started = time.perf_counter()
         self.stim_received_ns = time.monotonic_ns()
@@ -183,8 +191,8 @@ class PlantNode(LoopNode):
     def _wait_until(self, target_ns: int, answer: int | None = None) -> None:
         """Take stimulations until `target_ns` (monotonic ns): waiting in Zenoh for the answer
         to tick `answer` (None: none), then, answered, asleep (no wake-up of ours to publish:
-        see fesloop.nodes.waker), and the last SPIN_NS spun, not slept (sleep overshoots)."""
-        spin_from_ns = target_ns - SPIN_NS
+        see fesloop.nodes.waker), and the last `spin_ns` spun, not slept (sleep overshoots)."""
+        spin_from_ns = target_ns - self.spin_ns
         while answer is None or not self.answered[answer]:
             remaining_s = (spin_from_ns - time.monotonic_ns()) / 1e9
             if remaining_s <= 0:

@@ -12,13 +12,16 @@ recorded raw, never dropped); ``period`` = time between the loop's wake-ups (a s
 ``max_us``); ``counters``: ``written``, ``undecodable``, ``unstamped``, ``missing``,
 ``out_of_order`` in total and per topic (``written/joint_state``, ...), ``max_backlog`` (the
 most samples found waiting at one look, at most `BATCH`), ``flushes`` and ``realtime_priority``
-(the SCHED_FIFO priority it runs at, 0: normal; see Scheduling below). From the joint states,
+(the SCHED_FIFO priority it receives at, 0: normal; see Scheduling below). From the joint states,
 the stimulation and the reference it also records the leg for Foxglove's 3D panel (`scene_taps`).
 
-Scheduling: once started, the recorder runs one SCHED_FIFO priority below the loop's nodes
-(``realtime_priority`` - 1) where permitted, else under the normal scheduler, whatever it was
-started with (`fesloop.nodes.scheduling.schedule_below_loop`): the loop's nodes preempt it, and
-normal tasks do not starve it.
+Scheduling, whatever it was started with (a SCHED_FIFO parent hands its policy down): it
+receives one SCHED_FIFO priority below the loop's nodes (``realtime_priority`` - 1, where
+permitted: its Zenoh threads, so that senders never wait for a recorder that fell behind and
+the loop's nodes preempt it) and writes under the normal scheduler (its loop: decoding,
+compressing and writing a chunk take a CPU for milliseconds, which must never be the loop's,
+nor count toward Linux's real-time throttling). What it receives waits in its channel
+(`BATCH_CAPACITY` samples) until the writer gets a CPU.
 
 Stopping (SIGINT/SIGTERM, or `stop` set by an in-process caller) loses nothing that reached
 the recorder: it keeps receiving until the bus has been quiet for ``LINGER_QUIET_S`` (at most
@@ -48,7 +51,7 @@ from fesloop.nodes.bus import NodeBus
 from fesloop.nodes.config import RecorderSettings, SessionConfig, load_session
 from fesloop.nodes.lifecycle import freeze_startup_heap
 from fesloop.nodes.recording import RecordingWriteError, SessionWriter, check_recording_space, estimated_size_bytes
-from fesloop.nodes.scheduling import current_priority, schedule_below_loop
+from fesloop.nodes.scheduling import schedule_below_loop, use_normal_scheduler
 
 __all__ = ["run_recorder", "Recorder", "NODE_NAME", "LINGER_QUIET_S", "LINGER_MAX_S", "DIAGNOSTICS_PERIOD_S",
            "DRAIN_PERIOD_S", "RECORDING_TO", "RECORDING_DONE", "EXIT_WRITE_ERROR"]
@@ -93,6 +96,7 @@ class Recorder:
         self._next_diagnostics = time.monotonic() + DIAGNOSTICS_PERIOD_S
         self._periods: list[int] = []
         self._last_wake_ns = time.monotonic_ns()
+        self.realtime_priority = 0  # what its Zenoh threads receive at (set by whoever scheduled them)
 
     def _name(self, topic: str) -> str | None:
         """The MCAP topic of a bus topic (relative to the namespace); None for liveliness keys."""
@@ -166,7 +170,7 @@ class Recorder:
                 if value or key == "written":
                     counters[f"{key}/{relative}"] = value
         counters["max_backlog"] = self.max_backlog
-        counters["realtime_priority"] = current_priority()  # of this thread: one below the loop's, or 0
+        counters["realtime_priority"] = self.realtime_priority
         counters["flushes"] = self.writer.flushes
         message = Diagnostics(seq=self._seq, stamp_ns=time.time_ns(), node=NODE_NAME, period=stats, late=0,
                               missed=counters["missing"], rejected=0, counters=counters)
@@ -206,12 +210,14 @@ def _record(config: SessionConfig, settings: RecorderSettings, stop: threading.E
         previous = _install_signal_handlers(stop)
         # before our liveliness token tells the plant to start: a full collection takes 20-80 ms
         freeze_startup_heap()
-        # below the loop's nodes, before the session opens (its threads inherit it): a flush takes
-        # a CPU for milliseconds, which must never be theirs (see fesloop.nodes.scheduling)
-        schedule_below_loop(config.realtime_priority)
+        # receiving below the loop's nodes: set before the session opens, so that its threads
+        # inherit it; then this thread, the writer, under the normal scheduler (see above)
+        receive_priority = schedule_below_loop(config.realtime_priority)
         try:
             with bus:
+                use_normal_scheduler()
                 recorder = Recorder(writer, bus, scene_taps(writer, config, out))
+                recorder.realtime_priority = receive_priority
                 while not stop.is_set():
                     recorder.service()
                 # Linger: what the other nodes sent on their way out is still arriving. Quiet

@@ -34,22 +34,22 @@ What else shares the CPUs with the loop (measured here, realtime 500 Hz with the
 SCHED_FIFO 99 probe thread beside it):
 - A node's start-up (imports done, then its model, numba's cached code, the first collection)
   takes a CPU for a second or more. Run under SCHED_FIFO it takes it from whatever loop is
-  running (another session's, on a shared machine), and three nodes starting at once keep both
-  CPUs in SCHED_FIFO long enough for Linux's real-time throttling (`sched_rt_runtime_us`) to
-  stop every SCHED_FIFO thread of a CPU for the rest of its second: the probe, at priority 99,
-  overslept by 99 ms as a session started. So `fesloop.nodes.node.run_node` builds the node
-  under the normal scheduler and asks for SCHED_FIFO only once it is built, just before its
-  Zenoh session opens.
+  running (another session's, on a shared machine), and three nodes starting at once can keep
+  both CPUs in SCHED_FIFO long enough for Linux's real-time throttling (`sched_rt_runtime_us`)
+  to stop every SCHED_FIFO thread of a CPU for the rest of its second: once, as a session
+  started, the probe (priority 99) overslept by 99 ms, and the kernel logged "RT throttling
+  activated" (six start-ups timed afterwards, three with this change and three without, showed
+  nothing over 8 ms either way). So `fesloop.nodes.node.run_node` builds the node under the
+  normal scheduler and asks for SCHED_FIFO only once it is built, just before its Zenoh session
+  opens: start-up never counts against the loop's real-time budget.
 - The recorder compresses and writes a chunk at every flush (up to a few ms of CPU). Started by
   a SCHED_FIFO process (a benchmark, `chrt -f 50 fesloop run`), it inherited the loop's own
-  priority, and under SCHED_FIFO a thread of equal priority is never preempted: the loop's
-  nodes waited for it. `schedule_below_loop` puts it one priority below the loop, so that the
-  loop's nodes preempt it the moment they wake and normal tasks still cannot starve it (a
-  recorder that falls behind fills its channel, and then Zenoh makes the senders wait up to
-  `WAIT_BEFORE_DROP_US` in `put`).
-- `lock_memory`: a page the kernel took back (this machine runs DAMON, which pages out file
-  pages unused for a minute) costs a major page fault, a disk read, when the loop touches it
-  again (the plant had 15 in a 25 s session).
+  priority, and under SCHED_FIFO a thread of equal priority is never preempted: a loop node
+  woken while the recorder held its CPU waited for it, unless the other CPU was free. It now receives at `schedule_below_loop` (its Zenoh threads: the loop's
+  nodes preempt them the moment they wake, and normal tasks cannot starve them, which would
+  make the senders wait in `put`, up to `WAIT_BEFORE_DROP_US`) and writes under the normal
+  scheduler: its CPU is not taken from the loop, and does not count toward the real-time
+  throttling budget that the loop's nodes share (95 % of each CPU, see above).
 - What none of this removes: the probe alone, with nothing of ours running, oversleeps by 1-3 ms
   every few seconds (the machine's; a virtual machine's CPUs are not always its own), and more
   (5-16 ms) while other work loads the machine; a stall on the CPU that carries the tick is a
@@ -64,7 +64,7 @@ import platform
 import threading
 
 __all__ = ["schedule_loop", "schedule_below_loop", "realtime_permitted", "use_realtime_priority",
-           "use_normal_scheduler", "prefer_short_waits", "lock_memory", "current_priority", "describe", "SLICE_S", "MAX_PRIORITY"]
+           "use_normal_scheduler", "prefer_short_waits", "describe", "SLICE_S", "MAX_PRIORITY"]
 
 SLICE_S = 100e-6  # the shortest request Linux accepts
 MAX_PRIORITY = 99  # SCHED_FIFO priorities are 1-99 on Linux
@@ -134,40 +134,6 @@ def schedule_below_loop(loop_priority: int) -> int:
     return 0
 
 
-_MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
-_CAP_IPC_LOCK = 14
-
-
-def lock_memory() -> bool:
-    """Keep the pages this process has, and every page it touches from now on, in RAM
-    (``mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)``: locked as they are faulted in, so that
-    nothing untouched is read in or allocated for it). Only where it cannot make a later
-    allocation fail: with CAP_IPC_LOCK or no RLIMIT_MEMLOCK (under a limit, MCL_FUTURE fails
-    every allocation past it). True if the kernel took it."""
-    import resource
-
-    try:
-        soft, _ = resource.getrlimit(resource.RLIMIT_MEMLOCK)
-        if soft != resource.RLIM_INFINITY and not _has_capability(_CAP_IPC_LOCK):
-            return False
-        libc = ctypes.CDLL(None, use_errno=True)
-        return libc.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) == 0
-    except (OSError, AttributeError, ValueError):
-        return False
-
-
-def _has_capability(bit: int) -> bool:
-    """Whether this process has capability `bit` in its effective set (Linux, /proc)."""
-    try:
-        with open("/proc/self/status", encoding="ascii") as status:
-            for line in status:
-                if line.startswith("CapEff:"):
-                    return bool(int(line.split()[1], 16) >> bit & 1)
-    except (OSError, ValueError):
-        pass
-    return False
-
-
 def schedule_loop(priority: int) -> int:
     """Schedule a loop node's thread (before its Zenoh session opens: Zenoh's threads inherit
     it): SCHED_FIFO at `priority` where permitted, else short waits. Returns the SCHED_FIFO
@@ -186,16 +152,6 @@ def realtime_permitted(priority: int) -> bool:
     probe.start()
     probe.join()
     return bool(answer and answer[0])
-
-
-def current_priority() -> int:
-    """The SCHED_FIFO (or SCHED_RR) priority the calling thread runs at; 0 under any other policy."""
-    try:
-        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
-            return os.sched_getparam(0).sched_priority
-    except (OSError, AttributeError):
-        pass
-    return 0
 
 
 def describe(priority: int) -> str:

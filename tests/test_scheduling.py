@@ -10,13 +10,43 @@ import os
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 
 from fesloop.analysis.recording import read_session
-from fesloop.nodes.scheduling import (current_priority, lock_memory, realtime_permitted, schedule_below_loop,
-                                      use_normal_scheduler, use_realtime_priority)
+from fesloop.nodes.scheduling import (realtime_permitted, schedule_below_loop, use_normal_scheduler,
+                                      use_realtime_priority)
 from session_configs import write_config
+
+
+def current_priority() -> int:
+    """The calling thread's SCHED_FIFO priority, 0 under another policy."""
+    return os.sched_getparam(0).sched_priority if os.sched_getscheduler(0) == os.SCHED_FIFO else 0
+
+
+def thread_policies(pid: int) -> dict[int, tuple[int, int]]:
+    """Each thread of process `pid`: (policy, SCHED_FIFO priority), from /proc (stat fields 41, 40)."""
+    policies = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            fields = open(f"/proc/{pid}/task/{tid}/stat").read().rsplit(")", 1)[1].split()
+        except OSError:  # the thread ended meanwhile
+            continue
+        policies[int(tid)] = (int(fields[38]), int(fields[37]))
+    return policies
+
+
+def process_of(*words: str) -> int | None:
+    """The pid of the process whose command line holds every one of `words`, or None."""
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            command = open(f"/proc/{pid}/cmdline", "rb").read().decode(errors="replace").split("\0")
+        except OSError:
+            continue
+        if all(word in command for word in words):
+            return int(pid)
+    return None
 
 
 def in_thread(function):
@@ -73,38 +103,37 @@ def test_the_normal_scheduler_replaces_an_inherited_sched_fifo_for_later_threads
     assert in_thread(use_normal_scheduler)  # already normal: nothing to do, and it says so
 
 
-def test_locked_memory_holds_what_the_process_touches_afterwards():
-    # in a process of its own: the test runner's memory is not to be locked
-    code = ("from fesloop.nodes.scheduling import lock_memory\n"
-            "locked = lock_memory()\n"
-            "block = bytearray(16 << 20)\n"  # touched after the call: MCL_FUTURE | MCL_ONFAULT locks it
-            "kb = [int(l.split()[1]) for l in open('/proc/self/status') if l.startswith('VmLck:')][0]\n"
-            "print(int(locked), kb)\n")
-    locked, kb = map(int, subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                                         check=True).stdout.split())
-    with open("/proc/self/status") as status:
-        capabilities = int(next(line for line in status if line.startswith("CapEff:")).split()[1], 16)
-    if not capabilities >> 14 & 1:  # CAP_IPC_LOCK
-        import resource
-
-        if resource.getrlimit(resource.RLIMIT_MEMLOCK)[0] != resource.RLIM_INFINITY:
-            assert (locked, kb) == (0, 0)  # under a limit it is not tried: MCL_FUTURE would fail allocations
-            return
-    assert locked == 1
-    assert kb >= 16 << 10
-
-
 @pytest.mark.bus
 @needs_fifo
 def test_a_session_started_under_sched_fifo_keeps_its_recorder_below_the_loop(tmp_path):
     # `chrt -f 50 fesloop run`: the launcher, and whatever it starts, inherit SCHED_FIFO 50; the
     # recorder must not stay level with the loop's nodes (equal SCHED_FIFO priorities never
-    # preempt each other: its flushes would hold up the tick)
-    config = write_config(tmp_path, "inherited", mode="lockstep", duration_s=1.0)
+    # preempt each other: its flushes held up the tick): it receives at 49 and writes normally
+    config = write_config(tmp_path, "inherited", mode="realtime", duration_s=4.0)
     summary_path = tmp_path / "summary.json"
-    completed = subprocess.run(["chrt", "-f", "50", sys.executable, "-m", "fesloop.cli", "run", str(config),
-                                "--json", str(summary_path)], capture_output=True, text=True, timeout=180)
-    assert completed.returncode == 0, completed.stderr + completed.stdout
+    process = subprocess.Popen(["chrt", "-f", "50", sys.executable, "-m", "fesloop.cli", "run", str(config),
+                                "--json", str(summary_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen, recorder = {}, None
+    try:
+        deadline = time.monotonic() + 120
+        while process.poll() is None and time.monotonic() < deadline:
+            pid = process_of("recorder", str(config))
+            if pid is not None:
+                try:
+                    policies = thread_policies(pid)
+                except OSError:  # it ended meanwhile
+                    policies = {}
+                if policies.get(pid, (None,))[0] == os.SCHED_OTHER and len(policies) > 1:
+                    seen, recorder = policies, pid  # the writer is normal by now: its Zenoh session is open
+            time.sleep(0.2)
+        stdout, stderr = process.communicate(timeout=120)
+    finally:
+        process.kill()
+    assert process.returncode == 0, stderr + stdout
+    assert recorder is not None, "the recorder's writer never ran under the normal scheduler"
+    assert seen.pop(recorder) == (os.SCHED_OTHER, 0)  # its main thread, the writer
+    # its Zenoh threads (numpy's OpenBLAS starts one at import, before, which keeps the parent's)
+    assert list(seen.values()).count((os.SCHED_FIFO, 49)) >= 3
     session = read_session(json.loads(summary_path.read_text())["recording"])
     priorities = {e.data["node"]: e.data["counters"]["realtime_priority"] for e in session.topic("diagnostics")}
     assert priorities == {"plant": 50, "controller": 50, "stimulator": 50, "recorder": 49}
