@@ -42,7 +42,9 @@ after-run, without the spin and writer changes, 277); 1 kHz late 27 % and 32 % b
 after (the second after-run's 1 kHz session ended with exit 1, not reproduced: a 30 s rerun
 finished, 47 % late at load 16); 100 Hz latency p99 4.6-5.0x the ping-pong's p99 in both, 3.5x
 once before; but at 100 Hz late 1 and 3 before, 18 and 17 after, and missed 0 and 0 before, 3
-and 8 after, with plant stalls of 48 and 80 ms after (6 and 22 ms before), unexplained. Late
+and 8 after, with plant stalls of 48 and 80 ms after (6 and 22 ms before). Four 30 s 100 Hz
+sessions interleaved right after (before, after, before, after; load 11-14, from a shell): late
+8 and 11 before (missed 0 and 1, one 93 ms stall), 3 and 4 after (missed 0): noise. Late
 ticks at these loads are mostly the machine's: of the first 27 late ticks of a 25 s 500 Hz
 session (41 in all), 24 fell within 20 ms of a 5-16 ms stall of the FIFO-99 probe. Nothing of issue 16's realtime
 floors is met at these loads; an idle machine was not to be had.
