@@ -29,6 +29,31 @@ it, 634 and 2339 us without; in lockstep the rate did not change measurably at l
 
 It is set before the Zenoh session opens, so Zenoh's threads (created later) inherit it. Where
 the kernel refuses or does not know the call, nothing changes (the function returns False).
+
+What else shares the CPUs with the loop (measured here, realtime 500 Hz with the recorder, a
+SCHED_FIFO 99 probe thread beside it):
+- A node's start-up (imports done, then its model, numba's cached code, the first collection)
+  takes a CPU for a second or more. Run under SCHED_FIFO it takes it from whatever loop is
+  running (another session's, on a shared machine), and three nodes starting at once can keep
+  both CPUs in SCHED_FIFO long enough for Linux's real-time throttling (`sched_rt_runtime_us`)
+  to stop every SCHED_FIFO thread of a CPU for the rest of its second: once, as a session
+  started, the probe (priority 99) overslept by 99 ms, and the kernel logged "RT throttling
+  activated" (six start-ups timed afterwards, three with this change and three without, showed
+  nothing over 8 ms either way). So `fesloop.nodes.node.run_node` builds the node under the
+  normal scheduler and asks for SCHED_FIFO only once it is built, just before its Zenoh session
+  opens: start-up never counts against the loop's real-time budget.
+- The recorder compresses and writes a chunk at every flush (up to a few ms of CPU). Started by
+  a SCHED_FIFO process (a benchmark, `chrt -f 50 fesloop run`), it inherited the loop's own
+  priority, and under SCHED_FIFO a thread of equal priority is never preempted: a loop node
+  woken while the recorder held its CPU waited for it, unless the other CPU was free. It now receives at `schedule_below_loop` (its Zenoh threads: the loop's
+  nodes preempt them the moment they wake, and normal tasks cannot starve them, which would
+  make the senders wait in `put`, up to `WAIT_BEFORE_DROP_US`) and writes under the normal
+  scheduler: its CPU is not taken from the loop, and does not count toward the real-time
+  throttling budget that the loop's nodes share (95 % of each CPU, see above).
+- What none of this removes: the probe alone, with nothing of ours running, oversleeps by 1-3 ms
+  every few seconds (the machine's; a virtual machine's CPUs are not always its own), and more
+  (5-16 ms) while other work loads the machine; a stall on the CPU that carries the tick is a
+  late tick at 500 Hz and above.
 """
 
 from __future__ import annotations
@@ -38,8 +63,8 @@ import os
 import platform
 import threading
 
-__all__ = ["schedule_loop", "realtime_permitted", "use_realtime_priority", "prefer_short_waits", "describe",
-           "SLICE_S", "MAX_PRIORITY"]
+__all__ = ["schedule_loop", "schedule_below_loop", "realtime_permitted", "use_realtime_priority",
+           "use_normal_scheduler", "prefer_short_waits", "describe", "SLICE_S", "MAX_PRIORITY"]
 
 SLICE_S = 100e-6  # the shortest request Linux accepts
 MAX_PRIORITY = 99  # SCHED_FIFO priorities are 1-99 on Linux
@@ -82,6 +107,31 @@ def use_realtime_priority(priority: int) -> bool:
     except OSError:  # PermissionError without the privilege; EINVAL where the policy is unknown
         return False
     return True
+
+
+def use_normal_scheduler() -> bool:
+    """Put the calling thread, and the threads it starts later, under the normal scheduler if it
+    runs under a real-time policy (inherited from a SCHED_FIFO parent). True if it is normal now."""
+    if not hasattr(os, "sched_getscheduler"):
+        return False
+    try:
+        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # lowering needs no privilege
+    except OSError:
+        return False
+    return True
+
+
+def schedule_below_loop(loop_priority: int) -> int:
+    """Schedule a thread that serves the loop and must never delay it (the recorder; before its
+    Zenoh session opens): SCHED_FIFO one below `loop_priority` where permitted, else, and with a
+    loop priority of 0 or 1, the normal scheduler, set explicitly rather than inherited. Returns
+    the SCHED_FIFO priority obtained, 0 for the normal scheduler."""
+    below = loop_priority - 1
+    if below >= 1 and use_realtime_priority(below):
+        return below
+    use_normal_scheduler()
+    return 0
 
 
 def schedule_loop(priority: int) -> int:
