@@ -2,7 +2,9 @@
 
     python benchmarks/bench_discover.py [--sweep NAME] [--truths a,b,...] [--seeds 0,1,2 | 100-119]
                                         [--mismatch 0.03] [--workers N] [--candidates a,b,...] [--json PATH]
-    python benchmarks/bench_discover.py --confusion [--cases KIND|LABEL,...] [--clean N] [--workers N] [--json PATH]
+    python benchmarks/bench_discover.py --confusion [--cases KIND|LABEL,...] [--clean N] [--workers N]
+                                        [--shard I/N] [--json PATH]
+    python benchmarks/bench_discover.py --merge A.json B.json ...
 
 Data: tests/hidden_legs.py's fit set (8 trials, 230 s at 100 Hz: three whole-leg drops, a
 knee drop, intermittent hamstrings, quadriceps/hamstrings alternation, a quadriceps staircase,
@@ -46,6 +48,15 @@ verdict) and the floors: the right name in every catalogue, variant, pair and vi
 with the held-out gap at least halved; `unexplained` (or a new family, a name in no catalogue)
 and never a catalogue name for the out-of-catalogue cases; `none` on at least 19 of 20 clean
 cases; at most 120 s a case. --cases keeps the cases of those kinds or labels (a reduced run).
+Each case's time is its wall time with the workers discover ran on, and the CPU time of this
+process over the case (every thread's).
+
+Two processes side by side, one core each, then one table:
+    python benchmarks/bench_discover.py --confusion --workers 1 --shard 1/2 --json /tmp/a.json &
+    python benchmarks/bench_discover.py --confusion --workers 1 --shard 2/2 --json /tmp/b.json
+    python benchmarks/bench_discover.py --merge /tmp/a.json /tmp/b.json
+A shard takes every N-th case from the I-th (every kind in each); --merge prints the cases, the
+confusion matrix and the floors of them all.
 """
 
 from __future__ import annotations
@@ -141,21 +152,42 @@ def _verdict_right(case: Case, effect: str, effects: tuple[str, ...], catalogue,
     return named and after <= 0.5 * before
 
 
+def _shard(text: str) -> tuple[int, int]:
+    """'1/2' -> (1, 2): the first of two shards."""
+    index, _, count = text.partition("/")
+    try:
+        i, n = int(index), int(count)
+    except ValueError:
+        raise SystemExit(f"--shard {text}: expected I/N, e.g. 1/2") from None
+    if not 1 <= i <= n:
+        raise SystemExit(f"--shard {text}: I must be between 1 and N")
+    return i, n
+
+
 def run_confusion(args) -> int:
-    """--confusion: every case through `fesloop discover`, the verdict read from R.json."""
+    """--confusion: every case (or this shard's) through `fesloop discover`, the verdict read
+    from R.json; the matrix and floors of the cases run (or, with --merge, of shards' JSON)."""
     from fesloop import cli
     from fesloop.analysis.discover import CANDIDATES, load_trials
     from fesloop.leg import load_subject
 
     model = load_subject("default")
-    chosen = cases(args.clean)
+    everything = cases(args.clean)
+    chosen = everything
     if args.cases:
         keep = set(args.cases.split(","))
         chosen = [c for c in chosen if c.kind in keep or c.label in keep or c.truth in keep]
         if not chosen:
             raise SystemExit(f"--cases {args.cases}: no case of those kinds or labels")
-    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; {len(chosen)} cases; "
-          f"catalogue: {', '.join(CANDIDATES)}", flush=True)
+    shard = _shard(args.shard) if args.shard else (1, 1)
+    # every N-th case from the I-th: each shard gets its share of every kind (the slow
+    # out-of-catalogue ones included), so that shards run side by side end together
+    chosen = chosen[shard[0] - 1::shard[1]]
+    workers = args.workers or os.cpu_count() or 1
+    print(f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; {len(chosen)} cases"
+          + (f" (shard {shard[0]}/{shard[1]})" if shard[1] > 1 else "")
+          + f"; discover on {workers} worker{'s' if workers > 1 else ''}; catalogue: {', '.join(CANDIDATES)}",
+          flush=True)
     rows, baseline_s = [], None
     for case in chosen:
         with tempfile.TemporaryDirectory() as folder:
@@ -168,9 +200,8 @@ def run_confusion(args) -> int:
                 baseline_s = _one_pass_s(load_trials(fit))
                 print(f"baseline: one simulation of the fit set on one core: {baseline_s * 1e3:.1f} ms", flush=True)
             argv = ["discover", *map(str, fit), "--model", "default", "--out", str(folder / "M2.toml"),
-                    "--report", str(folder / "R.json"), "--quiet"]
-            if args.workers:
-                argv += ["--workers", str(args.workers)]
+                    "--report", str(folder / "R.json"), "--quiet", "--workers", str(workers)]
+            load_before = os.getloadavg()[0]
             began, cpu_began = time.perf_counter(), time.process_time()
             with contextlib.redirect_stdout(io.StringIO()):
                 status = cli.main(argv)
@@ -184,16 +215,62 @@ def run_confusion(args) -> int:
         before = hidden_legs.model_gap_deg(model, held)
         after = hidden_legs.model_gap_deg(result, held)
         right = _verdict_right(case, effect, effects, CANDIDATES, before, after)
+        load = os.getloadavg()[0]
         print(f"{case.kind:16s} {case.label:48s} -> {verdict:28s} {'right' if right else 'WRONG'}; held-out gap "
-              f"{before:5.2f} -> {after:5.2f} deg ({after / before:4.2f}x); {seconds:6.1f} s "
-              f"(cpu {cpu_seconds:6.1f} s, {seconds / baseline_s:,.0f}x the baseline); load {os.getloadavg()[0]:.2f}",
-              flush=True)
+              f"{before:5.2f} -> {after:5.2f} deg ({after / before:4.2f}x); wall {seconds:6.1f} s on {workers} "
+              f"worker{'s' if workers > 1 else ''} ({seconds / baseline_s:,.0f}x the baseline), cpu {cpu_seconds:6.1f} s "
+              f"(this process, all threads); load {load_before:.2f} -> {load:.2f}", flush=True)
         rows.append({"kind": case.kind, "label": case.label, "truth": case.truth, "seed": case.seed,
                      "expected": list(case.expected), "effect": effect, "effects": list(effects), "verdict": verdict,
                      "right": right, "heldout_gap_before_deg": before, "heldout_gap_after_deg": after,
-                     "seconds": seconds, "cpu_seconds": cpu_seconds})
+                     "seconds": seconds, "cpu_seconds": cpu_seconds, "workers": workers, "baseline_s": baseline_s,
+                     "load_before": load_before, "load_after": load})
+    _confusion_summary(rows, CANDIDATES)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"baseline_s": baseline_s, "shard": list(shard), "workers": workers,
+                                               "cases": args.cases, "clean": args.clean, "cores": os.cpu_count(),
+                                               "rows": rows}, indent=2) + "\n")
+    return 0
 
-    columns = list(CANDIDATES) + ["none", "unexplained"]
+
+def run_merge(paths: list[str]) -> int:
+    """--merge: the shards' JSON (from --confusion --shard I/N --json) as one confusion matrix
+    and floors table."""
+    from fesloop.analysis.discover import CANDIDATES
+
+    rows, seen, reduced, clean = [], {}, False, 0
+    for path in paths:
+        try:
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+            shard_rows, baseline_s = data["rows"], data["baseline_s"]
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            raise SystemExit(f"--merge {path}: not a --confusion --json file ({error})") from None
+        shard = data.get("shard", [1, 1])
+        reduced, clean = reduced or bool(data.get("cases")), max(clean, data.get("clean", 20))
+        print(f"{path}: shard {shard[0]}/{shard[1]}, {len(shard_rows)} cases on {data.get('workers')} worker(s), "
+              f"baseline {baseline_s * 1e3:.1f} ms")
+        for r in shard_rows:
+            if r["label"] in seen:
+                raise SystemExit(f"--merge: case {r['label']!r} is in both {seen[r['label']]} and {path}")
+            seen[r["label"]] = path
+        rows += shard_rows
+    missing = [c.label for c in cases(clean) if c.label not in seen]
+    if missing and not reduced:
+        print(f"not in any shard: {', '.join(missing)}")
+    order = {c.label: i for i, c in enumerate(cases(200))}
+    rows.sort(key=lambda r: order.get(r["label"], len(order)))
+    for r in rows:
+        print(f"{r['kind']:16s} {r['label']:48s} -> {r['verdict']:28s} {'right' if r['right'] else 'WRONG'}; "
+              f"held-out gap {r['heldout_gap_before_deg']:5.2f} -> {r['heldout_gap_after_deg']:5.2f} deg; wall "
+              f"{r['seconds']:6.1f} s on {r['workers']} worker(s), cpu {r['cpu_seconds']:6.1f} s; "
+              f"load {r.get('load_after', float('nan')):.2f}")
+    _confusion_summary(rows, CANDIDATES)
+    return 0
+
+
+def _confusion_summary(rows: list[dict], catalogue) -> None:
+    """The confusion matrix (truth x verdict) and the floors of `rows`."""
+    columns = list(catalogue) + ["none", "unexplained"]
     columns += sorted({r["verdict"] for r in rows} - set(columns))  # pairs, new families
     matrix: dict[str, dict[str, int]] = {}
     for r in rows:
@@ -217,19 +294,19 @@ def run_confusion(args) -> int:
     floor(("catalogue", "variant", "pair", "viscosity"), "right name, held-out gap at least halved",
           lambda good, n: good == n)
     floor(("out_of_catalogue",), "unexplained or a new family, never a catalogue name", lambda good, n: good == n)
-    wrong_name = sum(r["effect"] in CANDIDATES for r in rows if r["kind"] == "out_of_catalogue")
+    wrong_name = sum(r["effect"] in catalogue for r in rows if r["kind"] == "out_of_catalogue")
     if any(r["kind"] == "out_of_catalogue" for r in rows):
         print(f"  out-of-catalogue cases given a catalogue name: {wrong_name}")
     floor(("clean",), "none on clean cases (floor: at most 1 in 20 not)",
           lambda good, n: n - good <= max(1, n // 20) if n >= 20 else good >= n - 1)
     times = np.array([r["seconds"] for r in rows])
-    print(f"  time a case: median {np.median(times):.1f} s, max {times.max():.1f} s (floor {FLOOR_S:.0f} s: "
-          f"{'PASS' if times.max() <= FLOOR_S else 'FAIL'}); cpu median "
-          f"{np.median([r['cpu_seconds'] for r in rows]):.1f} s")
-    if args.json:
-        Path(args.json).write_text(json.dumps({"baseline_s": baseline_s, "rows": rows, "confusion": matrix},
-                                              indent=2) + "\n")
-    return 0
+    cpu = np.array([r["cpu_seconds"] for r in rows])
+    workers = sorted({r.get("workers") for r in rows}, key=str)
+    print(f"  wall time a case (on {'/'.join(map(str, workers))} worker(s)): median {np.median(times):.1f} s, "
+          f"max {times.max():.1f} s (floor {FLOOR_S:.0f} s: {'PASS' if times.max() <= FLOOR_S else 'FAIL'})")
+    print(f"  cpu time a case (the process, all threads): median {np.median(cpu):.1f} s, max {cpu.max():.1f} s "
+          f"(at most {FLOOR_S:.0f} s: {'yes' if cpu.max() <= FLOOR_S else 'no'}: two cases side by side, "
+          f"one core each, {'would' if cpu.max() <= FLOOR_S else 'would not'} meet the floor on an idle machine)")
 
 
 def _one_pass_s(trials) -> float:
@@ -261,7 +338,15 @@ def main() -> int:
                         help="every hidden-effect case and 20 clean ones through fesloop discover: confusion matrix, floors")
     parser.add_argument("--cases", help="with --confusion: only the cases of these kinds or labels (comma-separated)")
     parser.add_argument("--clean", type=int, default=20, help="with --confusion: this many clean cases (default 20)")
+    parser.add_argument("--shard", help="with --confusion: I/N, run every N-th case from the I-th (e.g. 1/2 and 2/2 "
+                                        "side by side, --workers 1 each, --json each)")
+    parser.add_argument("--merge", nargs="+", metavar="JSON",
+                        help="the --json files of --confusion shards: one confusion matrix and floors table")
     args = parser.parse_args()
+    if args.merge:
+        return run_merge(args.merge)
+    if args.shard and not args.confusion:
+        parser.error("--shard goes with --confusion")
     if args.confusion:
         return run_confusion(args)
     allowed_misses = None

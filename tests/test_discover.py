@@ -209,6 +209,45 @@ def test_leave_one_trial_out_by_one_step_agrees_with_true_refits(tmp_path):
             assert shortcut_deg == pytest.approx(exact_deg, rel=0.1, abs=0.05), trial.name
 
 
+def test_a_simulation_asked_for_again_is_reused_only_when_every_input_is_the_same(tmp_path):
+    """The engine's store of results: the same simulation asked for again (from another
+    ModelSpace object of the same model too) is not run again and gives the same angles; a
+    different parameter value, start state or external torque is simulated; what a caller
+    gets it may write into without changing what the next one gets."""
+    import dataclasses
+
+    from fesloop.analysis.discover.engine import Engine, prepare
+    from fesloop.analysis.discover.space import ModelSpace
+    from fesloop.leg import load_subject, read_trial
+
+    fit_paths, _ = hidden_legs.make_trials("fatigue", 7, tmp_path)
+    trials = [prepare(read_trial(p)) for p in fit_paths[:2]]
+    space = ModelSpace(load_subject("default"), ("fatigue",))
+    values = space.start * (1.0 + 1e-7 * np.random.default_rng().standard_normal(space.start.size))  # new to the store
+    with Engine(workers=2) as engine:
+        first = engine.run((space, values, t) for t in trials)
+        assert (engine.simulations, engine.reused) == (2, 0)
+        first_copy = [a.copy() for a in first]
+        first[0][:] = 0.0
+        again = engine.run((ModelSpace(load_subject("default"), ("fatigue",)), values, t) for t in trials)
+        assert (engine.simulations, engine.reused) == (2, 2)
+        for a, b in zip(again, first_copy):
+            np.testing.assert_array_equal(a, b)
+        moved = values.copy()
+        moved[0] *= 1.0 + 1e-6
+        started = dataclasses.replace(trials[0], start=trials[0].start + np.array([1e-3, 0.0, 0.0, 0.0]))
+        pushed = dataclasses.replace(trials[0], torques=trials[0].torques + 0.5)
+        different = engine.run([(space, moved, trials[0]), (space, values, started), (space, values, pushed)])
+        assert (engine.simulations, engine.reused) == (5, 2)
+        for a in different:
+            assert not np.array_equal(a, first_copy[0])
+        full = engine.run([(space, values, trials[0])], full=True)[0]
+        assert engine.simulations == 6  # the angles alone were stored: the states are simulated
+        np.testing.assert_array_equal(full[:, 0:2], first_copy[0])
+        twice = engine.run([(space, values, trials[1]), (space, values, trials[1])], full=True)
+        assert engine.simulations == 7 and engine.reused == 3  # the same job twice in one call runs once
+
+
 @pytest.mark.parametrize("effect, coarse", [("fatigue", True), ("passive_hysteresis", False)])
 def test_a_fit_differences_at_the_coarse_step_only_where_it_agrees(tmp_path, effect, coarse):
     """A fit's Jacobian against forward differences at the fit's own step: a smooth model

@@ -297,18 +297,28 @@ def heldout_residuals(engine: Engine, fit: Fit, trials: list[PreparedTrial], pri
         curvature_rest = curvature - jac_k.T @ jac_k + _PRIOR_WEIGHT * scale
         gradient_rest = gradient - jac_k.T @ r_k + _PRIOR_WEIGHT * scale @ (values - prior)
         steps.append(_bounded_step(curvature_rest, gradient_rest, values, fit.space.lower, fit.space.upper))
+    # the other trials along each fold's line first; the left-out trial only at the fraction
+    # chosen (its residual is what the fold reports, never what chooses): n (n - 1) F + n
+    # simulations instead of n^2 F
     jobs = [(fit.space, values + fraction * steps[k], trial)
-            for k in range(n) for fraction in _LINE_FRACTIONS for trial in trials]
+            for k in range(n) for fraction in _LINE_FRACTIONS for j, trial in enumerate(trials) if j != k]
     simulated = engine.run(jobs)
-    out = []
-    per_fold = len(_LINE_FRACTIONS) * n
+    per_line = n - 1
+    per_fold = len(_LINE_FRACTIONS) * per_line
+    chosen = []
     for k in range(n):
-        best_objective, best = sse.sum() - sse[k] + penalty(values), fit.residuals[k]
+        others = trials[:k] + trials[k + 1:]
+        best_objective, best = sse.sum() - sse[k] + penalty(values), None
         for f, fraction in enumerate(_LINE_FRACTIONS):
-            residuals = _residuals(simulated[k * per_fold + f * n:k * per_fold + (f + 1) * n], trials)
-            objective = sum(float(np.sum(r ** 2)) for j, r in enumerate(residuals) if j != k) \
-                + penalty(values + fraction * steps[k])
+            start = k * per_fold + f * per_line
+            residuals = _residuals(simulated[start:start + per_line], others)
+            objective = sum(float(np.sum(r ** 2)) for r in residuals) + penalty(values + fraction * steps[k])
             if objective < best_objective:
-                best_objective, best = objective, residuals[k]
-        out.append(best.copy())
+                best_objective, best = objective, fraction
+        chosen.append(best)
+    moved = [k for k in range(n) if chosen[k] is not None]
+    left_out = engine.run((fit.space, values + chosen[k] * steps[k], trials[k]) for k in moved)
+    out = [r.copy() for r in fit.residuals]
+    for k, angles in zip(moved, left_out):
+        out[k] = _residuals([angles], [trials[k]])[0]
     return out
