@@ -169,6 +169,7 @@ def run_confusion(args) -> int:
     from R.json; the matrix and floors of the cases run (or, with --merge, of shards' JSON)."""
     from fesloop import cli
     from fesloop.analysis.discover import CANDIDATES, load_trials
+    from fesloop.analysis.discover.engine import forget_results
     from fesloop.leg import load_subject
 
     model = load_subject("default")
@@ -188,7 +189,7 @@ def run_confusion(args) -> int:
           + (f" (shard {shard[0]}/{shard[1]})" if shard[1] > 1 else "")
           + f"; discover on {workers} worker{'s' if workers > 1 else ''}; catalogue: {', '.join(CANDIDATES)}",
           flush=True)
-    rows, baseline_s = [], None
+    rows, baseline_s, baseline_cpu_s = [], None, None
     for case in chosen:
         with tempfile.TemporaryDirectory() as folder:
             folder = Path(folder)
@@ -197,10 +198,12 @@ def run_confusion(args) -> int:
                                                    viscosity_factor=case.viscosity_factor)
             held = load_trials(heldout)
             if baseline_s is None:
-                baseline_s = _one_pass_s(load_trials(fit))
-                print(f"baseline: one simulation of the fit set on one core: {baseline_s * 1e3:.1f} ms", flush=True)
+                baseline_s, baseline_cpu_s = _one_pass_s(load_trials(fit), cpu=True)
+                print(f"baseline: one simulation of the fit set on one core: wall {baseline_s * 1e3:.1f} ms, "
+                      f"cpu {baseline_cpu_s * 1e3:.1f} ms", flush=True)
             argv = ["discover", *map(str, fit), "--model", "default", "--out", str(folder / "M2.toml"),
                     "--report", str(folder / "R.json"), "--quiet", "--workers", str(workers)]
+            forget_results()  # this case's time as if alone: nothing reused from an earlier case
             load_before = os.getloadavg()[0]
             began, cpu_began = time.perf_counter(), time.process_time()
             with contextlib.redirect_stdout(io.StringIO()):
@@ -218,16 +221,18 @@ def run_confusion(args) -> int:
         load = os.getloadavg()[0]
         print(f"{case.kind:16s} {case.label:48s} -> {verdict:28s} {'right' if right else 'WRONG'}; held-out gap "
               f"{before:5.2f} -> {after:5.2f} deg ({after / before:4.2f}x); wall {seconds:6.1f} s on {workers} "
-              f"worker{'s' if workers > 1 else ''} ({seconds / baseline_s:,.0f}x the baseline), cpu {cpu_seconds:6.1f} s "
-              f"(this process, all threads); load {load_before:.2f} -> {load:.2f}", flush=True)
+              f"worker{'s' if workers > 1 else ''} ({seconds / baseline_s:,.0f}x the baseline's), cpu {cpu_seconds:6.1f} s "
+              f"(this process, all threads; {cpu_seconds / baseline_cpu_s:,.0f}x the baseline's); load {load_before:.2f} -> {load:.2f}", flush=True)
         rows.append({"kind": case.kind, "label": case.label, "truth": case.truth, "seed": case.seed,
                      "expected": list(case.expected), "effect": effect, "effects": list(effects), "verdict": verdict,
                      "right": right, "heldout_gap_before_deg": before, "heldout_gap_after_deg": after,
                      "seconds": seconds, "cpu_seconds": cpu_seconds, "workers": workers, "baseline_s": baseline_s,
+                     "baseline_cpu_s": baseline_cpu_s,
                      "load_before": load_before, "load_after": load})
     _confusion_summary(rows, CANDIDATES)
     if args.json:
-        Path(args.json).write_text(json.dumps({"baseline_s": baseline_s, "shard": list(shard), "workers": workers,
+        Path(args.json).write_text(json.dumps({"baseline_s": baseline_s, "baseline_cpu_s": baseline_cpu_s,
+                                               "shard": list(shard), "workers": workers,
                                                "cases": args.cases, "clean": args.clean, "cores": os.cpu_count(),
                                                "rows": rows}, indent=2) + "\n")
     return 0
@@ -248,7 +253,7 @@ def run_merge(paths: list[str]) -> int:
         shard = data.get("shard", [1, 1])
         reduced, clean = reduced or bool(data.get("cases")), max(clean, data.get("clean", 20))
         print(f"{path}: shard {shard[0]}/{shard[1]}, {len(shard_rows)} cases on {data.get('workers')} worker(s), "
-              f"baseline {baseline_s * 1e3:.1f} ms")
+              f"baseline wall {baseline_s * 1e3:.1f} ms, cpu {data.get('baseline_cpu_s', float('nan')) * 1e3:.1f} ms")
         for r in shard_rows:
             if r["label"] in seen:
                 raise SystemExit(f"--merge: case {r['label']!r} is in both {seen[r['label']]} and {path}")
@@ -309,20 +314,22 @@ def _confusion_summary(rows: list[dict], catalogue) -> None:
           f"one core each, {'would' if cpu.max() <= FLOOR_S else 'would not'} meet the floor on an idle machine)")
 
 
-def _one_pass_s(trials) -> float:
-    """One simulation of every fit trial, one core, the fitting step: the run's baseline."""
+def _one_pass_s(trials, cpu: bool = False):
+    """One simulation of every fit trial, one core, the fitting step: the run's baseline, s
+    (wall; with cpu=True, (wall, cpu of the process))."""
     from fesloop.analysis.discover.engine import Engine, prepare
     from fesloop.analysis.discover.space import ModelSpace
     from fesloop.leg import load_subject
 
     space = ModelSpace(load_subject("default"))
     prepared = [prepare(t) for t in trials]
-    with Engine(workers=1) as engine:
+    with Engine(workers=1, reuse=False) as engine:  # every pass simulated, none taken from the store
         engine.run((space, space.start, t) for t in prepared)  # compile / warm
-        began = time.perf_counter()
+        began, cpu_began = time.perf_counter(), time.process_time()
         for _ in range(5):
             engine.run((space, space.start, t) for t in prepared)
-    return (time.perf_counter() - began) / 5
+    wall, cpu_s = (time.perf_counter() - began) / 5, (time.process_time() - cpu_began) / 5
+    return (wall, cpu_s) if cpu else wall
 
 
 def main() -> int:

@@ -21,7 +21,7 @@ from fesloop.leg.integrator import integrate
 from fesloop.leg.state import LegState, joint_angles
 from fesloop.leg.trial import Trial
 
-__all__ = ["PreparedTrial", "prepare", "Engine", "FIT_MAX_STEP", "CACHE_BYTES"]
+__all__ = ["PreparedTrial", "prepare", "Engine", "FIT_MAX_STEP", "CACHE_BYTES", "forget_results"]
 
 FIT_MAX_STEP = 5e-3
 """RK4 step used while fitting, s: 2 steps per 10 ms sample, within 6e-5 rad of the accurate
@@ -77,6 +77,11 @@ class _Results:
                     return found.copy() if full or k.endswith(b"A") else np.ascontiguousarray(joint_angles(found))
         return None
 
+    def clear(self) -> None:
+        with self._lock:
+            self._entries.clear()
+            self._bytes = 0
+
     def put(self, key: bytes, full: bool, result: np.ndarray) -> None:
         stored = np.array(result, copy=True)  # angles: not a view that would keep the full states alive
         with self._lock:
@@ -91,6 +96,13 @@ class _Results:
 
 
 _RESULTS = _Results(CACHE_BYTES)
+
+
+def forget_results() -> None:
+    """Empty the store: a benchmark's case then costs what it costs alone (trials of the same
+    protocol, start and model in an earlier case would otherwise be reused, correctly but
+    not as a single run would)."""
+    _RESULTS.clear()
 
 
 @dataclass(frozen=True)
@@ -126,11 +138,14 @@ class Engine:
     """Runs simulations of a `ModelSpace` on `PreparedTrial`s over a pool of threads.
 
     Use as a context manager, or call `close`. workers: threads (default: the machine's cores).
+    reuse: take a result from the shared store when one of the same inputs is there (False: a
+    timing, which must simulate every time).
     """
 
-    def __init__(self, workers: int | None = None, max_step: float = FIT_MAX_STEP):
+    def __init__(self, workers: int | None = None, max_step: float = FIT_MAX_STEP, *, reuse: bool = True):
         self.workers = workers or os.cpu_count() or 1
         self.max_step = float(max_step)
+        self.reuse = reuse
         self._pool = ThreadPoolExecutor(max_workers=self.workers) if self.workers > 1 else None
         self.simulations = 0  # run by the integrator (a result reused from the store is not counted)
         self.simulated_seconds = 0.0
@@ -178,15 +193,15 @@ class Engine:
         todo = []  # (key, args, samples)
         for i, (space, values, trial) in enumerate(jobs):
             args, key = self._inputs(space, values, trial, max_step)
-            if key in pending:
+            if key in pending and self.reuse:
                 pending[key].append(i)
                 continue
-            found = _RESULTS.get(key, full)
+            found = _RESULTS.get(key, full) if self.reuse else None
             if found is not None:
                 out[i] = found
                 self.reused += 1
                 continue
-            pending[key] = [i]
+            pending.setdefault(key, []).append(i)
             todo.append((key, args, trial))
         self.reused += len(jobs) - len(todo) - sum(r is not None for r in out)
         self.simulations += len(todo)
@@ -198,6 +213,8 @@ class Engine:
             order = sorted(range(len(todo)), key=lambda i: -todo[i][2].samples)
             futures = {i: self._pool.submit(self._integrate, todo[i][1], full) for i in order}
             results = [futures[i].result() for i in range(len(todo))]
+        if not self.reuse:
+            return results
         for (key, _, _), result in zip(todo, results):
             _RESULTS.put(key, full, result)
             first, *rest = pending[key]
