@@ -2,7 +2,8 @@
 
 The compiled integrator releases the GIL, so a thread pool runs one (parameter set, trial)
 pair per core with no copying and no process start-up; `simulate_batch` would need one shared
-time grid, which a set of measured trials does not have.
+time grid, which a set of measured trials does not have. A simulation asked for again with the
+same inputs is taken from a shared store of results (`CACHE_BYTES`) instead of being run again.
 """
 
 from __future__ import annotations
