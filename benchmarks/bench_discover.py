@@ -184,14 +184,19 @@ def run_confusion(args) -> int:
         before = hidden_legs.model_gap_deg(model, held)
         after = hidden_legs.model_gap_deg(result, held)
         right = _verdict_right(case, effect, effects, CANDIDATES, before, after)
-        print(f"{case.kind:16s} {case.label:48s} -> {verdict:28s} {'right' if right else 'WRONG'}; held-out gap "
+        accepted = report.get("acceptance")  # the named effects' acceptance: leave-one-trial-out ratio, noise test
+        judged = "" if accepted is None else (
+            f" [{'accepted' if accepted['accepted'] else 'NOT accepted'}: {'+'.join(accepted['effects'])} LOTO "
+            f"{accepted['ratio']:.2f}x, noise {'yes' if accepted['residual_consistent_with_noise'] else 'no'}]")
+        print(f"{case.kind:16s} {case.label:48s} -> {verdict:28s} {'right' if right else 'WRONG'}{judged}; held-out gap "
               f"{before:5.2f} -> {after:5.2f} deg ({after / before:4.2f}x); {seconds:6.1f} s "
               f"(cpu {cpu_seconds:6.1f} s, {seconds / baseline_s:,.0f}x the baseline); load {os.getloadavg()[0]:.2f}",
               flush=True)
         rows.append({"kind": case.kind, "label": case.label, "truth": case.truth, "seed": case.seed,
                      "expected": list(case.expected), "effect": effect, "effects": list(effects), "verdict": verdict,
                      "right": right, "heldout_gap_before_deg": before, "heldout_gap_after_deg": after,
-                     "seconds": seconds, "cpu_seconds": cpu_seconds})
+                     "seconds": seconds, "cpu_seconds": cpu_seconds, "acceptance": accepted,
+                     "partial": report.get("partial", [])})
 
     columns = list(CANDIDATES) + ["none", "unexplained"]
     columns += sorted({r["verdict"] for r in rows} - set(columns))  # pairs, new families

@@ -112,6 +112,22 @@ def test_the_noise_test_holds_its_level_on_white_noise_and_sees_a_smooth_error_o
     assert check["excess_rms_deg"] < 0.2 and check["per_trial"][0]["trial"] == "trial_0"
 
 
+def test_named_effects_are_accepted_only_if_the_residual_is_the_noise_or_the_held_out_error_is_halved():
+    """The acceptance of `verdict`: the moment-arm case's numbers (a friction that took the
+    held-out error to 0.82x, the residual above the noise) are refused; half, or the noise, pass."""
+    from fesloop.analysis.discover.verdict import MAX_HELDOUT_RATIO, acceptance, verdict
+
+    refused = acceptance(("joint_friction",), False, 4.16, 3.41)
+    assert not refused["accepted"] and refused["ratio"] == pytest.approx(0.82, abs=0.005)
+    assert "0.82x" in refused["reason"] and "not consistent with the noise" in refused["reason"]
+    assert acceptance(("fatigue",), False, 4.0, 4.0 * MAX_HELDOUT_RATIO)["accepted"]
+    assert not acceptance(("fatigue",), False, 4.0, 4.0 * MAX_HELDOUT_RATIO * 1.01)["accepted"]
+    assert acceptance(("fatigue",), True, 4.0, 3.9)["accepted"]  # the noise alone suffices
+    # nothing accepted: never 'none', even when the given model's residual passes the noise test
+    assert verdict((), True, [], partial=True) == "unexplained"
+    assert verdict((), True, []) == "none" and verdict(("fatigue",), False, []) == "fatigue"
+
+
 def test_sequentially_thresholded_least_squares_finds_the_few_features_of_a_sparse_law():
     """y = -2.5 tanh(v / 0.05) + 0.8 v|v| + noise among ten candidate features, several of them
     correlated with the true ones: the leave-one-group-out threshold keeps exactly the two."""

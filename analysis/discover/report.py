@@ -79,12 +79,19 @@ def report_dict(discovery: Discovery, *, model_path: str, out_path: str | None, 
             "misfit_segments": [vars(s) for s in discovery.segments.get(gap.trial.name, [])],
         }
         trials.append(entry)
-    final = selection.final
+    final = discovery.fit
     out = {
         "effect": discovery.verdict,
         "effect_is": "the first catalogue effect added; 'none' when the result's residual is consistent with the "
-                     "noise and every base parameter within its prior; 'unexplained' otherwise",
-        "effects": list(selection.effects),
+                     "noise and every base parameter within its prior; 'unexplained' otherwise (also when effects "
+                     "were named but not accepted: see 'partial')",
+        "effects": list(discovery.effects),
+        "acceptance": discovery.acceptance,
+        "partial": discovery.partial,
+        "partial_is": "effects the selection named that were not added: with them the residual is not the noise and "
+                      "the held-out RMS error (leave one trial out, deg) is not halved; each with the held-out error "
+                      "of the model before and after it (residual_consistent_with_noise: of the model with all of "
+                      "them, so given on the last)",
         "noise_test": discovery.noise_check,
         "prior_violations": discovery.violations or [],
         "base_priors": _base_priors(final),

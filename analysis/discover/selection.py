@@ -11,7 +11,8 @@ One round (`run_round`), given the current model's fit:
    the two are fitted together: if both survive they are separate effects (the other is found
    in the next round); if only one does, it is the one; if neither does, they explain the same
    thing and the data cannot tell which: the round reports them as confounded and adds nothing.
-Greedy forward selection (`select`) repeats rounds until nothing passes.
+Greedy forward selection (`select`) repeats rounds until nothing passes. Whether the effects it
+named are kept is judged afterwards, on them as a whole (`verdict.acceptance`).
 """
 
 from __future__ import annotations
@@ -96,6 +97,14 @@ class Selection:
     effects: tuple[str, ...]
     baseline: Fit
     final: Fit
+
+    def steps(self) -> list[tuple[str, Round, Fit, Fit]]:
+        """Each effect added: (name, its round, the fit before it, the fit with it), in order."""
+        out = []
+        for k, name in enumerate(self.effects):
+            after = self.rounds[k + 1].current if k + 1 < len(self.rounds) else self.final
+            out.append((name, self.rounds[k], self.rounds[k].current, after))
+        return out
 
 
 def _bic(fit: Fit) -> float:

@@ -7,10 +7,17 @@
    model as given and of the result, with bootstrap intervals; held-out trials (given with
    `holdout`) are simulated but never fitted. The result model equals the given one when
    nothing is found.
-6. Judge (`verdict`): is the result's residual the measurement noise, did a base parameter
-   leave its prior (`prior`)? When nothing was named and either holds, the residual is
-   described (where, against which signals, how far above the noise) and a term is proposed
-   from the data (`term`). The verdict: the effect named, `none` or `unexplained`.
+6. Accept (`verdict.acceptance`): the effects named are kept, as a whole, only if the result's
+   residual is consistent with the noise or its held-out (leave-one-trial-out) RMS error is at
+   most 0.5x the refitted base model's; otherwise they only partly explain the misfit (a wrong
+   catalogue effect standing in for physics in no catalogue): they are reported as `partial`,
+   and the result is the model as given.
+7. Judge (`verdict`): is the result's residual the measurement noise, did a base parameter
+   leave its prior (`prior`)? When nothing was added and the residual is not the noise or a
+   parameter left its prior, or when the named effects were not accepted, the residual is
+   described (where, against which signals, how far above the noise) and a term is proposed from
+   the data (`term`), both from the baseline (never from a rejected effect). The verdict: the
+   effect named, `none` or `unexplained`.
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ from fesloop.analysis.discover.fit import Fit, fit_space, heldout_residuals
 from fesloop.analysis.discover.selection import ALPHA, MIN_HELDOUT_GAIN, Selection, select
 from fesloop.analysis.discover.statistics import likelihood_ratio_test
 from fesloop.analysis.discover.term import TermSpace, equation, propose_terms
-from fesloop.analysis.discover.verdict import noise_test, verdict
+from fesloop.analysis.discover.verdict import acceptance, noise_test, verdict
 from fesloop.analysis.discover.signatures import (misfit_segments, pooled_noise, residual_signatures,
                                                   signature_signals)
 from fesloop.analysis.discover.space import CANDIDATES, ModelSpace
@@ -78,10 +85,15 @@ class Discovery:
     """Where the result's residual is above the noise (`verdict` unexplained): per trial and
     joint, its segments, its correlations with the signature signals."""
     term: dict | None = None
-
-    @property
-    def effects(self) -> tuple[str, ...]:
-        return self.selection.effects
+    fit: Fit | None = None
+    """The result's fit: the selection's final one, or its baseline when nothing was added or the
+    named effects were not accepted."""
+    effects: tuple[str, ...] = ()
+    """The effects added to the result (accepted), in order."""
+    acceptance: dict | None = None
+    """`verdict.acceptance` of the named effects (None when none was named)."""
+    partial: list[dict] = dataclasses.field(default_factory=list)
+    """The named effects that were not accepted (`_partial`): each explains part of the misfit."""
 
 
 def _accurate_angles(engine: Engine, subject: Subject, trials: list[PreparedTrial]) -> list[np.ndarray]:
@@ -99,16 +111,15 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
     began = time.perf_counter()
     fit_trials = [prepare(t) for t in trials]
     held_trials = [prepare(t) for t in holdout]
+    everything = fit_trials + held_trials
     with Engine(workers) as engine:
         selection = select(engine, model, fit_trials, pool=tuple(candidates), refit_base=refit_base, alpha=alpha,
                            max_effects=max_effects, progress=progress)
-        final = selection.final
-        result = final.space.subject_at(final.values) if selection.effects else model
+        named = selection.final.space.subject_at(selection.final.values) if selection.effects else None
         progress("gaps: simulating the given and the resulting model on every trial")
-        everything = fit_trials + held_trials
         with Engine(workers, max_step=DEFAULT_MAX_STEP) as accurate:
             before = _accurate_angles(accurate, model, everything)
-            after = _accurate_angles(accurate, result, everything)
+            with_named = _accurate_angles(accurate, named, everything) if named is not None else before
             baseline = selection.baseline
             refit_subject = baseline.space.subject_at(baseline.values)
             # the signatures are read off the refitted base model's own states
@@ -117,25 +128,39 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
             refit = [joint_angles(s) for s in states]
             simulations = engine.simulations + accurate.simulations
             simulated_seconds = engine.simulated_seconds + accurate.simulated_seconds
-    gaps = []
-    loto = final.heldout if selection.effects else selection.baseline.heldout
-    for k, trial in enumerate(everything):
-        is_held = k >= len(fit_trials)
-        gaps.append(TrialGap(trial=trial.trial, heldout=is_held, before=before[k] - trial.measured,
-                             after=after[k] - trial.measured, refit=refit[k] - trial.measured,
-                             loto=None if is_held else loto[k], simulated_before=before[k], simulated_after=after[k]))
-    noise = pooled_noise([g.after for g in gaps])
-    signals = [[signature_signals(s, t.time, t.levels, joint) for joint in (0, 1)] for s, t in zip(states[:len(fit_trials)], fit_trials)]
-    signatures = residual_signatures([g.refit for g in gaps[:len(fit_trials)]], signals)
-    segments = {g.trial.name: misfit_segments(g.trial.time, g.refit, noise) for g in gaps}
-    fitted_gaps = gaps[:len(fit_trials)]
-    violations = prior.violations(final.space, final.values)
-    residual = term = None
+    names = [t.name for t in fit_trials]
+    residuals_before = [b - t.measured for b, t in zip(before, everything)]
+    residuals_named = [a - t.measured for a, t in zip(with_named, everything)]
+    residual = term = accepted = None
+    partial: list[dict] = []
     with Engine(workers) as engine:  # sensitivities and the term's fit: the fit's step is plenty
-        result_space = ModelSpace(result, (), refit_base=False)
-        judged = start_corrected(engine, result_space, np.zeros(0), fit_trials, [g.after for g in fitted_gaps])
-        check = noise_test([g.trial.name for g in fitted_gaps], judged, noise)
-        answer = verdict(selection.effects, check["consistent"], violations)
+
+        def judge(subject: Subject, residuals: list[np.ndarray]):
+            noise = pooled_noise(residuals)
+            space = ModelSpace(subject, (), refit_base=False)
+            judged = start_corrected(engine, space, np.zeros(0), fit_trials, residuals[:len(fit_trials)])
+            return noise, space, noise_test(names, judged, noise)
+
+        final, result, after, simulated = selection.final, (model if named is None else named), residuals_named, with_named
+        noise, result_space, check = judge(result, after)
+        effects = selection.effects
+        if effects:
+            accepted = acceptance(effects, check["consistent"], selection.baseline.heldout_rms_deg,
+                                  final.heldout_rms_deg)
+            if not accepted["accepted"]:
+                progress(f"not accepted: {', '.join(effects)} ({accepted['reason']}); back to the model as given")
+                partial = _partial(selection, check["consistent"])
+                effects, final, result, after, simulated = (), selection.baseline, model, residuals_before, before
+                noise, result_space, check = judge(result, after)
+        violations = prior.violations(final.space, final.values)
+        answer = verdict(effects, check["consistent"], violations, partial=bool(partial))
+        gaps = []
+        for k, trial in enumerate(everything):
+            is_held = k >= len(fit_trials)
+            gaps.append(TrialGap(trial=trial.trial, heldout=is_held, before=residuals_before[k], after=after[k],
+                                 refit=refit[k] - trial.measured, loto=None if is_held else final.heldout[k],
+                                 simulated_before=before[k], simulated_after=simulated[k]))
+        fitted_gaps = gaps[:len(fit_trials)]
         if answer == "unexplained":
             progress("unexplained: describing the residual and proposing a term from the data")
             after_states = engine.run(((result_space, np.zeros(0), t) for t in fit_trials), full=True)
@@ -143,10 +168,27 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
             term = _propose(engine, model, final, fit_trials, violations, alpha, progress)
         simulations += engine.simulations
         simulated_seconds += engine.simulated_seconds
-    return Discovery(model=model, result=result, selection=selection, gaps=gaps, noise_deg=float(np.degrees(noise)),
-                     signatures=signatures, segments=segments, seconds=time.perf_counter() - began,
-                     simulations=simulations, simulated_seconds=simulated_seconds, verdict=answer,
-                     noise_check=check, violations=violations, residual=residual, term=term)
+    signals = [[signature_signals(s, t.time, t.levels, joint) for joint in (0, 1)] for s, t in zip(states[:len(fit_trials)], fit_trials)]
+    signatures = residual_signatures([g.refit for g in fitted_gaps], signals)
+    segments = {g.trial.name: misfit_segments(g.trial.time, g.refit, noise) for g in gaps}
+    return Discovery(model=model, result=result, selection=selection, fit=final, effects=effects, gaps=gaps,
+                     noise_deg=float(np.degrees(noise)), signatures=signatures, segments=segments,
+                     seconds=time.perf_counter() - began, simulations=simulations,
+                     simulated_seconds=simulated_seconds, verdict=answer, noise_check=check,
+                     violations=violations, residual=residual, term=term, acceptance=accepted, partial=partial)
+
+
+def _partial(selection: Selection, consistent: bool) -> list[dict]:
+    """The effects named but not accepted, each with the held-out error it took the model from and
+    to; whether the residual is the noise is known of the model with all of them (the last)."""
+    steps = selection.steps()
+    out = []
+    for k, (name, round_, before, after) in enumerate(steps):
+        out.append({"effect": name, "round": round_.index, "heldout_rms_deg_before": before.heldout_rms_deg,
+                    "heldout_rms_deg_after": after.heldout_rms_deg,
+                    "ratio": after.heldout_rms_deg / before.heldout_rms_deg,
+                    "residual_consistent_with_noise": consistent if k == len(steps) - 1 else None})
+    return out
 
 
 START_PROBE = (1e-3, 1e-3, 1e-2, 1e-2)  # rad, rad, rad/s, rad/s: the start state's finite differences

@@ -9,7 +9,8 @@ trials it was not fitted to). M2 is a valid subject file: M with the effects fou
 ``[effects.*]`` tables and the refitted base parameters; M itself when nothing is found. The
 verdict (R.json's ``effect``, the summary's first line) is the effect named, ``none`` (the
 residual is the noise and the base parameters within their prior) or ``unexplained`` (with
-where, the prior violations and a term proposed from the data).
+where, the prior violations and a term proposed from the data; also when the effects named only
+partly explain the misfit: neither is the residual the noise nor the held-out error halved).
 """
 
 from __future__ import annotations
@@ -130,10 +131,20 @@ def _print_summary(report: dict, discovery, report_path: Path) -> None:
         headline = f"{', '.join(effects)} (named)"
     elif verdict == "none":
         headline = "none: no missing effect; the result explains the trials down to the noise"
+    elif report["partial"]:
+        named = ", ".join(p["effect"] for p in report["partial"])
+        headline = (f"unexplained: {named} explain{'s' if len(report['partial']) == 1 else ''} part of the misfit, "
+                    "not enough to be named, and the model does not fit the trials")
     else:
         headline = "unexplained: no catalogue effect explains the trials, and the model does not fit them"
     print(f"discover: {headline} in {discovery.seconds:.1f} s")
     print(f"  {noise}")
+    for p in report["partial"]:
+        print(f"  not accepted: {p['effect']} (round {p['round']}): held-out RMS {p['heldout_rms_deg_before']:.2f} -> "
+              f"{p['heldout_rms_deg_after']:.2f} deg ({p['ratio']:.2f}x)")
+    if report["partial"]:
+        print(f"  why: {report['acceptance']['reason']}; an effect is named only if its residual is the noise or "
+              f"it at least halves the held-out error ({report['acceptance']['max_ratio']:g}x)")
     for v in report["prior_violations"]:
         print(f"  prior violated: {v['parameter']} = {v['value']:.3g} {v['unit']} ({v['ratio_to_start']:.2g}x its "
               f"start {v['start']:.3g}, {v['z']:+.1f} prior SDs): evidence of a missing {v['mimics']}"
