@@ -186,6 +186,42 @@ def test_a_velocity_dependent_effect_the_base_refit_absorbs_is_unexplained_never
     assert parse_subject(tomllib.loads(out.read_text(encoding="utf-8"))) == load_subject("default")
 
 
+def test_physics_in_no_catalogue_is_unexplained_when_a_catalogue_effect_explains_only_part_of_it(tmp_path):
+    """Moment arms that change with the knee angle (hidden_legs' moment_arm_change, in no
+    catalogue): a joint friction passes the selection's tests (significant, held-out error 5 %
+    lower) and discover once named it, the held-out gap going only 4.16 -> 3.41 deg. The named
+    effects are now accepted only if the residual is the noise or the leave-one-trial-out error
+    is at most half the refitted base model's: here neither, so `unexplained`, the model as given,
+    the friction reported as a partial explanation, the term proposed from the baseline. Only the
+    friction is a candidate (it is the one the full catalogue named here): one round, 40 % of
+    the run, the rest the term's proposal; with drops and the staircase alone (80 s of the 230)
+    the friction's screen is not significant and the case tests nothing, so all 8 trials."""
+    fit, _ = hidden_legs.make_trials("moment_arm_change", 5, tmp_path / "trials")  # the benchmark's case
+    out, report = tmp_path / "M2.toml", tmp_path / "R.json"
+    completed = cli("discover", "--out", out, "--report", report, "--candidates", "joint_friction", "--", *fit)
+    assert completed.returncode == 0, completed.stderr + completed.stdout
+    data = json.loads(report.read_text(encoding="utf-8"))
+    # the selection named it; the acceptance refused it
+    assert data["rounds"][0]["winner"] == "joint_friction", data["rounds"]
+    assert data["effect"] == "unexplained" and data["effects"] == [], (data["effect"], data["acceptance"])
+    assert not data["noise_test"]["consistent"]
+    accepted = data["acceptance"]
+    assert not accepted["accepted"] and accepted["ratio"] > accepted["max_ratio"] == 0.5, accepted
+    assert not accepted["residual_consistent_with_noise"]
+    partial = data["partial"]
+    assert [p["effect"] for p in partial] == ["joint_friction"], partial
+    assert 0.5 < partial[0]["ratio"] < 1.0 and partial[0]["residual_consistent_with_noise"] is False
+    assert partial[0]["heldout_rms_deg_after"] < partial[0]["heldout_rms_deg_before"]
+    # the result is the baseline's: no friction parameter reported, the residual described, a term proposed
+    assert not any(name.startswith("joint_friction.") for name in data["parameters"]), data["parameters"]
+    assert data["unexplained"] and data["unexplained"]["excess_rms_deg"] > 0.5
+    assert data["proposed_term"] is not None and data["proposed_term"]["regression"]
+    assert "effects" not in tomllib.loads(out.read_text(encoding="utf-8"))
+    text = completed.stdout
+    assert text.startswith("discover: unexplained: joint_friction explains part of the misfit"), text
+    assert "not accepted: joint_friction (round 1)" in text and "at least halves the held-out error" in text
+
+
 def test_leave_one_trial_out_by_one_step_agrees_with_true_refits(tmp_path):
     """The held-out score's shortcut (one regularised Gauss-Newton step per fold) against
     refitting the model without each trial: per-trial held-out RMS within 10 % or 0.05 deg."""

@@ -141,7 +141,8 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
             judged = start_corrected(engine, space, np.zeros(0), fit_trials, residuals[:len(fit_trials)])
             return noise, space, noise_test(names, judged, noise)
 
-        final, result, after, simulated = selection.final, (model if named is None else named), residuals_named, with_named
+        final, after, simulated = selection.final, residuals_named, with_named
+        result = model if named is None else named
         noise, result_space, check = judge(result, after)
         effects = selection.effects
         if effects:
@@ -168,7 +169,8 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
             term = _propose(engine, model, final, fit_trials, violations, alpha, progress)
         simulations += engine.simulations
         simulated_seconds += engine.simulated_seconds
-    signals = [[signature_signals(s, t.time, t.levels, joint) for joint in (0, 1)] for s, t in zip(states[:len(fit_trials)], fit_trials)]
+    signals = [[signature_signals(s, t.time, t.levels, joint) for joint in (0, 1)]
+               for s, t in zip(states[:len(fit_trials)], fit_trials)]
     signatures = residual_signatures([g.refit for g in fitted_gaps], signals)
     segments = {g.trial.name: misfit_segments(g.trial.time, g.refit, noise) for g in gaps}
     return Discovery(model=model, result=result, selection=selection, fit=final, effects=effects, gaps=gaps,
