@@ -184,10 +184,10 @@ def run_confusion(args) -> int:
         before = hidden_legs.model_gap_deg(model, held)
         after = hidden_legs.model_gap_deg(result, held)
         right = _verdict_right(case, effect, effects, CANDIDATES, before, after)
-        accepted = report.get("acceptance")  # the named effects' acceptance: leave-one-trial-out ratio, noise test
+        accepted = report.get("acceptance")  # the named effects' acceptance: held-out ratio, share above the noise, noise test
         judged = "" if accepted is None else (
             f" [{'accepted' if accepted['accepted'] else 'NOT accepted'}: {'+'.join(accepted['effects'])} LOTO "
-            f"{accepted['ratio']:.2f}x, noise {'yes' if accepted['residual_consistent_with_noise'] else 'no'}]")
+            f"{accepted['ratio']:.2f}x, {100 * accepted['explained_above_noise']:.0f} % above the noise, noise {'yes' if accepted['residual_consistent_with_noise'] else 'no'}]")
         print(f"{case.kind:16s} {case.label:48s} -> {verdict:28s} {'right' if right else 'WRONG'}{judged}; held-out gap "
               f"{before:5.2f} -> {after:5.2f} deg ({after / before:4.2f}x); {seconds:6.1f} s "
               f"(cpu {cpu_seconds:6.1f} s, {seconds / baseline_s:,.0f}x the baseline); load {os.getloadavg()[0]:.2f}",

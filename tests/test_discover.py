@@ -190,8 +190,8 @@ def test_physics_in_no_catalogue_is_unexplained_when_a_catalogue_effect_explains
     """Moment arms that change with the knee angle (hidden_legs' moment_arm_change, in no
     catalogue): a joint friction passes the selection's tests (significant, held-out error 5 %
     lower) and discover once named it, the held-out gap going only 4.16 -> 3.41 deg. The named
-    effects are now accepted only if the residual is the noise or the leave-one-trial-out error
-    is at most half the refitted base model's: here neither, so `unexplained`, the model as given,
+    effects are now accepted only if the residual is the noise or they remove a third of the
+    refitted base model's leave-one-trial-out error above the noise: here neither (9 %), so `unexplained`, the model as given,
     the friction reported as a partial explanation, the term proposed from the baseline. Only the
     friction is a candidate (it is the one the full catalogue named here): one round, 40 % of
     the run, the rest the term's proposal; with drops and the staircase alone (80 s of the 230)
@@ -206,7 +206,7 @@ def test_physics_in_no_catalogue_is_unexplained_when_a_catalogue_effect_explains
     assert data["effect"] == "unexplained" and data["effects"] == [], (data["effect"], data["acceptance"])
     assert not data["noise_test"]["consistent"]
     accepted = data["acceptance"]
-    assert not accepted["accepted"] and accepted["ratio"] > accepted["max_ratio"] == 0.5, accepted
+    assert not accepted["accepted"] and accepted["explained_above_noise"] < accepted["min_explained"], accepted
     assert not accepted["residual_consistent_with_noise"]
     partial = data["partial"]
     assert [p["effect"] for p in partial] == ["joint_friction"], partial

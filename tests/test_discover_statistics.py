@@ -112,17 +112,24 @@ def test_the_noise_test_holds_its_level_on_white_noise_and_sees_a_smooth_error_o
     assert check["excess_rms_deg"] < 0.2 and check["per_trial"][0]["trial"] == "trial_0"
 
 
-def test_named_effects_are_accepted_only_if_the_residual_is_the_noise_or_the_held_out_error_is_halved():
-    """The acceptance of `verdict`: the moment-arm case's numbers (a friction that took the
-    held-out error to 0.82x, the residual above the noise) are refused; half, or the noise, pass."""
-    from fesloop.analysis.discover.verdict import MAX_HELDOUT_RATIO, acceptance, verdict
+def test_named_effects_are_accepted_only_if_the_residual_is_the_noise_or_they_explain_a_third_of_the_misfit():
+    """The acceptance of `verdict`, on the confusion benchmark's numbers: the moment-arm case's
+    friction (held out 6.83 -> 6.50 deg, noise 0.5 deg: 9 % of the misfit above the noise) is
+    refused; Dahl's hysteresis (1.16 -> 0.89 deg: 0.77x the RMS, but 51 % above the noise) is
+    kept; the noise alone suffices; the line is at a third."""
+    from fesloop.analysis.discover.verdict import MIN_EXPLAINED, acceptance, verdict
 
-    refused = acceptance(("joint_friction",), False, 4.16, 3.41)
-    assert not refused["accepted"] and refused["ratio"] == pytest.approx(0.82, abs=0.005)
-    assert "0.82x" in refused["reason"] and "not consistent with the noise" in refused["reason"]
-    assert acceptance(("fatigue",), False, 4.0, 4.0 * MAX_HELDOUT_RATIO)["accepted"]
-    assert not acceptance(("fatigue",), False, 4.0, 4.0 * MAX_HELDOUT_RATIO * 1.01)["accepted"]
-    assert acceptance(("fatigue",), True, 4.0, 3.9)["accepted"]  # the noise alone suffices
+    refused = acceptance(("joint_friction",), False, 6.83, 6.50, 0.5)
+    assert not refused["accepted"] and refused["explained_above_noise"] == pytest.approx(0.095, abs=0.005)
+    assert "9 %" in refused["reason"] and "not consistent with the noise" in refused["reason"]
+    dahl = acceptance(("passive_hysteresis",), False, 1.16, 0.89, 0.5)
+    assert dahl["accepted"] and dahl["explained_above_noise"] == pytest.approx(0.51, abs=0.01)
+    baseline, noise = 2.0, 0.5
+    at_line = (noise ** 2 + (1 - MIN_EXPLAINED) * (baseline ** 2 - noise ** 2)) ** 0.5
+    assert acceptance(("fatigue",), False, baseline, at_line * 0.999, noise)["accepted"]
+    assert not acceptance(("fatigue",), False, baseline, at_line * 1.001, noise)["accepted"]
+    assert acceptance(("fatigue",), True, 4.0, 3.9, 0.5)["accepted"]  # the noise alone suffices
+    assert not acceptance(("fatigue",), False, 0.5, 0.4, 0.5)["accepted"]  # nothing above the noise to explain
     # nothing accepted: never 'none', even when the given model's residual passes the noise test
     assert verdict((), True, [], partial=True) == "unexplained"
     assert verdict((), True, []) == "none" and verdict(("fatigue",), False, []) == "fatigue"

@@ -18,14 +18,18 @@ a joint friction cut the held-out gap only to 0.82x, the residual far above the 
 effects named are kept only if they explain the misfit:
 - the final model's residual is consistent with the noise (the test above, at `ALPHA`, on the
   start-corrected residuals of every trial given), or
-- they at least halve the gap: the final model's leave-one-trial-out RMS angle error (hip and
-  knee pooled) is at most `MAX_HELDOUT_RATIO` = 0.5 of the refitted base model's (the
-  selection's baseline, the model every first-round candidate was scored against on the same
-  folds; the model as given when the base is not refitted).
-The baseline is the refitted base model, not the model as given, because the base parameters
-are refitted with or without an effect: what the effects must show is what they add to that
-refit (with a viscosity off by two, the refit alone halves the given model's gap and would lend
-any effect a pass). Otherwise nothing is added: the result is the model as given, the verdict
+- they explain at least `MIN_EXPLAINED` = a third of the misfit the refitted base model leaves
+  above the noise: with E the leave-one-trial-out mean square angle error (hip and knee pooled)
+  less the noise variance, E_final <= (1 - 1/3) E_baseline. The baseline is the selection's
+  (the model every first-round candidate was scored against on the same folds; the model as
+  given when the base is not refitted).
+Why above the noise: every right case ends at the noise (0.5 deg held out), so a ratio of the
+plain RMS errors cannot fall below noise / baseline: another form of hysteresis (Dahl's) from a
+baseline of 1.16 deg ends at 0.89 deg, a 0.77x ratio, yet removes 51 % of the misfit above the
+noise; the moment-arm case's friction removed 9 %. Why the refitted base model: the base
+parameters are refitted with or without an effect, so what the effects must show is what they
+add to that refit (with a viscosity off by two, the refit alone halves the given model's gap
+and would lend any effect a pass). Otherwise nothing is added: the result is the model as given, the verdict
 `unexplained`, the effects are reported as partial explanations, and the residual and the term
 proposal start from the baseline.
 
@@ -42,7 +46,7 @@ import numpy as np
 
 from fesloop.leg.parameters import JOINTS
 
-__all__ = ["ALPHA", "LAGS", "MAX_HELDOUT_RATIO", "RATIO_VARIANCE", "acceptance", "noise_test", "verdict", "VERDICTS"]
+__all__ = ["ALPHA", "LAGS", "MIN_EXPLAINED", "RATIO_VARIANCE", "acceptance", "noise_test", "verdict", "VERDICTS"]
 
 ALPHA = 0.01
 """Level of the noise test (both parts together)."""
@@ -58,10 +62,11 @@ RATIO_VARIANCE = 4.7
 NOISE_FLOOR_RAD = 1e-6
 """rad: the noise assumed of noise-free (simulated) trials, far below any goniometer's."""
 
-MAX_HELDOUT_RATIO = 0.5
-"""Named effects whose final residual is not the noise must bring the held-out (leave-one-trial-
-out) RMS angle error to at most this fraction of the baseline's: the issue's floor, "held-out gap
-at least halved"."""
+MIN_EXPLAINED = 1.0 / 3.0
+"""Named effects whose final residual is not the noise must remove at least this fraction of the
+baseline's held-out (leave-one-trial-out) mean square error above the noise variance. Measured
+(bench_discover --confusion): the right cases whose residual is not the noise removed 51-85 %,
+the one wrong name (a friction standing in for moment arms that change with the knee angle) 9 %."""
 
 VERDICTS = ("none", "unexplained")  # besides the name of a catalogue effect
 
@@ -119,26 +124,34 @@ def noise_test(names, residuals, noise_rad: float, *, alpha: float = ALPHA, lags
 
 
 def acceptance(effects, consistent: bool, baseline_heldout_rms_deg: float, final_heldout_rms_deg: float,
-               *, max_ratio: float = MAX_HELDOUT_RATIO) -> dict:
+               noise_deg: float, *, min_explained: float = MIN_EXPLAINED) -> dict:
     """Whether the named `effects` are accepted as a whole (see the module): `consistent`, the
-    final model's noise test; the held-out RMS errors, deg, of the baseline and of the final model."""
-    ratio = final_heldout_rms_deg / baseline_heldout_rms_deg if baseline_heldout_rms_deg > 0 else math.inf
-    halved = bool(ratio <= max_ratio)
-    accepted = bool(consistent or halved)
+    final model's noise test; the held-out RMS errors, deg, of the baseline and of the final
+    model; `noise_deg`, the measurement noise's SD, deg."""
+    noise_variance = noise_deg ** 2
+    excess_before = max(baseline_heldout_rms_deg ** 2 - noise_variance, 0.0)
+    excess_after = max(final_heldout_rms_deg ** 2 - noise_variance, 0.0)
+    explained = 1.0 - excess_after / excess_before if excess_before > 0 else 0.0
+    enough = bool(explained >= min_explained)
+    accepted = bool(consistent or enough)
+    figures = (f"{baseline_heldout_rms_deg:.2f} -> {final_heldout_rms_deg:.2f} deg held out, noise "
+               f"{noise_deg:.2f} deg: {100 * explained:.0f} % of the misfit above the noise removed")
     if consistent:
         reason = "the final model's residual is consistent with the noise"
-    elif halved:
-        reason = f"the held-out error is down to {ratio:.2f}x the baseline's (at most {max_ratio:g}x needed)"
+    elif enough:
+        reason = f"{figures} (at least {100 * min_explained:.0f} % needed)"
     else:
-        reason = (f"the final model's residual is not consistent with the noise and the held-out error is only "
-                  f"down to {ratio:.2f}x the baseline's ({baseline_heldout_rms_deg:.2f} -> "
-                  f"{final_heldout_rms_deg:.2f} deg; at most {max_ratio:g}x needed)")
-    return {"rule": (f"named effects kept only if the final model's residual is consistent with the noise or its "
-                     f"held-out (leave-one-trial-out) RMS error is at most {max_ratio:g}x the refitted base model's"),
+        reason = (f"the final model's residual is not consistent with the noise and only {figures} "
+                  f"(at least {100 * min_explained:.0f} % needed)")
+    return {"rule": ("named effects kept only if the final model's residual is consistent with the noise or they "
+                     f"remove at least {100 * min_explained:.0f} % of the refitted base model's held-out "
+                     "(leave-one-trial-out) mean square error above the noise variance"),
             "effects": list(effects), "accepted": accepted, "reason": reason,
             "residual_consistent_with_noise": bool(consistent),
             "baseline_heldout_rms_deg": float(baseline_heldout_rms_deg),
-            "final_heldout_rms_deg": float(final_heldout_rms_deg), "ratio": float(ratio), "max_ratio": max_ratio}
+            "final_heldout_rms_deg": float(final_heldout_rms_deg), "noise_deg": float(noise_deg),
+            "ratio": float(final_heldout_rms_deg / baseline_heldout_rms_deg) if baseline_heldout_rms_deg > 0 else math.inf,
+            "explained_above_noise": float(explained), "min_explained": min_explained}
 
 
 def verdict(effects, consistent: bool, violations, *, partial: bool = False) -> str:

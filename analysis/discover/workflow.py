@@ -8,8 +8,8 @@
    `holdout`) are simulated but never fitted. The result model equals the given one when
    nothing is found.
 6. Accept (`verdict.acceptance`): the effects named are kept, as a whole, only if the result's
-   residual is consistent with the noise or its held-out (leave-one-trial-out) RMS error is at
-   most 0.5x the refitted base model's; otherwise they only partly explain the misfit (a wrong
+   residual is consistent with the noise or they remove at least a third of the refitted base
+   model's held-out (leave-one-trial-out) mean square error above the noise; otherwise they only partly explain the misfit (a wrong
    catalogue effect standing in for physics in no catalogue): they are reported as `partial`,
    and the result is the model as given.
 7. Judge (`verdict`): is the result's residual the measurement noise, did a base parameter
@@ -147,7 +147,7 @@ def discover(model: Subject, trials: Sequence[Trial], *, holdout: Sequence[Trial
         effects = selection.effects
         if effects:
             accepted = acceptance(effects, check["consistent"], selection.baseline.heldout_rms_deg,
-                                  final.heldout_rms_deg)
+                                  final.heldout_rms_deg, float(np.degrees(noise)))
             if not accepted["accepted"]:
                 progress(f"not accepted: {', '.join(effects)} ({accepted['reason']}); back to the model as given")
                 partial = _partial(selection, check["consistent"])

@@ -10,7 +10,7 @@ trials it was not fitted to). M2 is a valid subject file: M with the effects fou
 verdict (R.json's ``effect``, the summary's first line) is the effect named, ``none`` (the
 residual is the noise and the base parameters within their prior) or ``unexplained`` (with
 where, the prior violations and a term proposed from the data; also when the effects named only
-partly explain the misfit: neither is the residual the noise nor the held-out error halved).
+partly explain the misfit: neither is the residual the noise nor a third of the misfit above it removed).
 """
 
 from __future__ import annotations
@@ -143,8 +143,8 @@ def _print_summary(report: dict, discovery, report_path: Path) -> None:
         print(f"  not accepted: {p['effect']} (round {p['round']}): held-out RMS {p['heldout_rms_deg_before']:.2f} -> "
               f"{p['heldout_rms_deg_after']:.2f} deg ({p['ratio']:.2f}x)")
     if report["partial"]:
-        print(f"  why: {report['acceptance']['reason']}; an effect is named only if its residual is the noise or "
-              f"it at least halves the held-out error ({report['acceptance']['max_ratio']:g}x)")
+        print(f"  why: {report['acceptance']['reason']}; effects are named only if their residual is the noise or "
+              f"they remove at least {100 * report['acceptance']['min_explained']:.0f} % of the misfit above it")
     for v in report["prior_violations"]:
         print(f"  prior violated: {v['parameter']} = {v['value']:.3g} {v['unit']} ({v['ratio_to_start']:.2g}x its "
               f"start {v['start']:.3g}, {v['z']:+.1f} prior SDs): evidence of a missing {v['mimics']}"
