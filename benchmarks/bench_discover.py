@@ -219,7 +219,12 @@ def run_confusion(args) -> int:
         after = hidden_legs.model_gap_deg(result, held)
         right = _verdict_right(case, effect, effects, CANDIDATES, before, after)
         load = os.getloadavg()[0]
-        print(f"{case.kind:16s} {case.label:48s} -> {verdict:28s} {'right' if right else 'WRONG'}; held-out gap "
+        accepted = report.get("acceptance")  # the named effects' acceptance: held-out ratio, share above the noise, noise test
+        judged = "" if accepted is None else (
+            f" [{'accepted' if accepted['accepted'] else 'NOT accepted'}: {'+'.join(accepted['effects'])} LOTO "
+            f"{accepted['ratio']:.2f}x, {100 * accepted['explained_above_noise']:.0f} % above the noise, noise "
+            f"{'yes' if accepted['residual_consistent_with_noise'] else 'no'}]")
+        print(f"{case.kind:16s} {case.label:48s} -> {verdict:28s} {'right' if right else 'WRONG'}{judged}; held-out gap "
               f"{before:5.2f} -> {after:5.2f} deg ({after / before:4.2f}x); wall {seconds:6.1f} s on {workers} "
               f"worker{'s' if workers > 1 else ''} ({seconds / baseline_s:,.0f}x the baseline's), cpu {cpu_seconds:6.1f} s "
               f"(this process, all threads; {cpu_seconds / baseline_cpu_s:,.0f}x the baseline's); load {load_before:.2f} -> {load:.2f}", flush=True)
@@ -228,7 +233,8 @@ def run_confusion(args) -> int:
                      "right": right, "heldout_gap_before_deg": before, "heldout_gap_after_deg": after,
                      "seconds": seconds, "cpu_seconds": cpu_seconds, "workers": workers, "baseline_s": baseline_s,
                      "baseline_cpu_s": baseline_cpu_s,
-                     "load_before": load_before, "load_after": load})
+                     "load_before": load_before, "load_after": load, "acceptance": accepted,
+                     "partial": report.get("partial", [])})
     _confusion_summary(rows, CANDIDATES)
     if args.json:
         Path(args.json).write_text(json.dumps({"baseline_s": baseline_s, "baseline_cpu_s": baseline_cpu_s,

@@ -79,13 +79,21 @@ def report_dict(discovery: Discovery, *, model_path: str, out_path: str | None, 
             "misfit_segments": [vars(s) for s in discovery.segments.get(gap.trial.name, [])],
         }
         trials.append(entry)
-    final = selection.final
+    final = discovery.fit
     out = {
         "effect": discovery.verdict,
         "effect_is": "the first catalogue effect added; 'none' when the result's residual is consistent with the "
                      "noise and every base parameter within its prior; 'unexplained' otherwise (also when a "
-                     "term proposed from the data was added: 'term:<joint>:<feature>' in effects)",
-        "effects": list(selection.effects) + list(discovery.terms_added),
+                     "term proposed from the data was added: 'term:<joint>:<feature>' in effects; and when effects "
+                     "were named but not accepted: see 'partial')",
+        "effects": list(discovery.effects) + list(discovery.terms_added),
+        "acceptance": discovery.acceptance,
+        "partial": discovery.partial,
+        "partial_is": "effects the selection named that were not added: with them the residual is not the noise and "
+                      "they remove less than a third of the refitted base model's held-out (leave one trial out) "
+                      "mean square error above the noise variance; each with the held-out RMS error (deg) of the "
+                      "model before and after it (residual_consistent_with_noise: of the model with all of "
+                      "them, so given on the last)",
         "noise_test": discovery.noise_check,
         "prior_violations": discovery.violations or [],
         "base_priors": _base_priors(final),
