@@ -239,7 +239,7 @@ def test_physics_in_no_catalogue_is_unexplained_when_a_catalogue_effect_explains
     assert "effects" not in tomllib.loads(out.read_text(encoding="utf-8"))
     text = completed.stdout
     assert text.startswith("discover: unexplained: joint_friction explains part of the misfit"), text
-    assert "not accepted: joint_friction (round 1)" in text and "at least halves the held-out error" in text
+    assert "not accepted: joint_friction (round 1)" in text and "of the misfit above it" in text
 
 
 def test_leave_one_trial_out_by_one_step_agrees_with_true_refits(tmp_path):
