@@ -92,7 +92,8 @@ def plot_signatures(discovery, path: Path) -> Path:
 
 
 def plot_scoreboard(discovery, path: Path) -> Path:
-    """Held-out RMS error of every candidate in every round against the model it must beat."""
+    """Held-out RMS error of every candidate refitted in every round against the model it must
+    beat; the ones screened out are named without a bar."""
     plt = _pyplot()
     rounds = discovery.selection.rounds
     figure, axes = plt.subplots(1, len(rounds), figsize=(5 * len(rounds), 3.6), squeeze=False)
@@ -102,11 +103,17 @@ def plot_scoreboard(discovery, path: Path) -> Path:
         colors = ["tab:green" if c.name == round_.winner else ("tab:orange" if c.passes else "0.6")
                   for c in round_.candidates]
         y = np.arange(len(names))
-        axis.barh(y, scores, color=colors)
+        scored = np.isfinite(scores)
+        axis.barh(y[scored], np.asarray(scores)[scored], color=[c for c, s in zip(colors, scored) if s])
+        for k in np.flatnonzero(~scored):  # never refitted jointly, so never scored held out
+            axis.text(0.02, y[k], "screened out", va="center", fontsize=7, color="0.4",
+                      transform=axis.get_yaxis_transform())  # x in axes fractions: a round may have no bar
         axis.axvline(round_.current.heldout_rms_deg, color="tab:red", ls="--",
                      label=f"current model {round_.current.heldout_rms_deg:.2f}")
         axis.axvline(discovery.noise_deg, color="k", ls=":", label=f"noise {discovery.noise_deg:.2f}")
         axis.set_yticks(y, [n.replace("_", " ") for n in names], fontsize=8)
+        axis.set_xlim(left=0.0)
+        axis.set_ylim(-0.6, len(names) - 0.4)
         axis.set_xlabel("held-out RMS (deg)")
         before = " + ".join(round_.effects_before) or "base"
         axis.set_title(f"round {round_.index} (from {before}): {round_.winner or 'nothing added'}", fontsize=9)

@@ -29,7 +29,7 @@ from fesloop.analysis.discover.space import ModelSpace
 from fesloop.analysis.discover.statistics import effective_samples, noise_level
 from fesloop.analysis.identify.estimate import covariance_from_jacobian
 
-__all__ = ["Fit", "fit_space", "fit_statistics", "prior_weight", "residuals_at", "heldout_residuals"]
+__all__ = ["FIT_FTOL", "Fit", "fit_space", "fit_statistics", "prior_weight", "residuals_at", "heldout_residuals"]
 
 JACOBIAN_MAX_STEP = 1e-2
 """RK4 step of a fit's finite differences, s: one step per 10 ms sample, half the cost. The
@@ -45,10 +45,20 @@ columns within 12 %); passive hysteresis at fraction 0.2 gives 0.008 and at 0.5 
 where RK4 at 10 ms is past its stability on the stiff smoothed sign near zero velocity and the
 columns are wrong by 1000x."""
 
+FIT_FTOL = 1e-6
+"""A fit ends when a step lowers the sum of squares by less than this fraction of it. At the
+hidden-leg fit set's 46,000 angle samples a fit that ends at the noise has SSE = N sigma^2, so
+the step left is below N sigma^2 1e-6 = 0.05 sigma^2, a twentieth of one likelihood-ratio unit
+(before the effective-sample correction makes it smaller still). Measured on fatigue, seed 1,
+against 1e-8: every screen's and joint fit's SSE within 3e-4 rad^2 (round 1, SSE 137) and 2e-5
+(round 2, SSE 3.6), the same decisions, a fifth fewer simulations; 1e-5 stopped a screen of
+the recruitment curve at 137.5 instead of 134.5 (a step of little gain before a valley)."""
+
 _DIVERGED = 1.0  # rad: the residual of a sample whose simulation went non-finite
 _PRIOR_WEIGHT = 1e-4  # fold regularisation, relative to the full data's curvature per parameter; 1e-2
 # pulled correlated pairs (fatigue rate and strength) far off: their joint curvature is far below the diagonal
-_LINE_FRACTIONS = (0.15, 0.3, 0.5, 0.75, 1.0)  # of a fold's Gauss-Newton step, tried at once
+_LINE_FRACTIONS = (1.0, 0.5, 0.25, 0.12)  # of a fold's Gauss-Newton step, tried in turn
+_SUFFICIENT = 0.5  # of the decrease the Gauss-Newton model promises, for a fraction to be taken
 
 
 def _residuals(simulated: list[np.ndarray], trials: list[PreparedTrial]) -> list[np.ndarray]:
@@ -221,7 +231,7 @@ def fit_space(engine: Engine, space: ModelSpace, trials: list[PreparedTrial], st
             first = data_residual(start)
             weight = prior_weight([first[ends[k]:ends[k + 1]].reshape(-1, 2) for k in range(len(trials))])
         result = optimize.least_squares(residual, start, jac=jac, bounds=(lower, upper), x_scale="jac",
-                                        method="trf", xtol=1e-8, ftol=1e-8, gtol=1e-8, max_nfev=max_iterations)
+                                        method="trf", xtol=1e-8, ftol=FIT_FTOL, gtol=1e-8, max_nfev=max_iterations)
         # trf returns the residual and the Jacobian at result.x (it recomputes the Jacobian after
         # every accepted step, and a rejected one leaves x where both were taken): no third pass;
         # the prior's rows (the last ones) are not residuals of the data
@@ -269,10 +279,11 @@ def heldout_residuals(engine: Engine, fit: Fit, trials: list[PreparedTrial], pri
     """Leave-one-trial-out residuals (n, 2) of each trial (see the module's docstring).
 
     prior (p,): where a parameter goes when only the left-out trial determines it. Each fold's
-    Gauss-Newton step is searched along its line: the other trials are simulated at fractions
-    of it and the fraction that fits them best (with the pull towards the prior) is the fold's
-    fit. A full step overshoots in a curved valley (fatigue rate against floor); a step that
-    fits the other trials worse than the full fit is never taken.
+    Gauss-Newton step is searched along its line by backtracking: the other trials are
+    simulated at the full step, then at half of it and less, until a fraction fits them (with the
+    pull towards the prior) at least half as much better than the full fit as the Gauss-Newton
+    model promised. A full step overshoots in a curved valley (fatigue rate against floor); a
+    step that fits the other trials worse than the full fit is never taken.
     """
     values = fit.values
     if values.size == 0 or len(trials) < 2:
@@ -290,32 +301,48 @@ def heldout_residuals(engine: Engine, fit: Fit, trials: list[PreparedTrial], pri
         return float(_PRIOR_WEIGHT * offset @ scale @ offset)
 
     n = len(trials)
-    steps = []
+    steps, predicted = [], []
     for k in range(n):
         rows = slice(bounds[k], bounds[k + 1])
         jac_k, r_k = jac[rows], flat[rows]
         curvature_rest = curvature - jac_k.T @ jac_k + _PRIOR_WEIGHT * scale
         gradient_rest = gradient - jac_k.T @ r_k + _PRIOR_WEIGHT * scale @ (values - prior)
-        steps.append(_bounded_step(curvature_rest, gradient_rest, values, fit.space.lower, fit.space.upper))
-    # the other trials along each fold's line first; the left-out trial only at the fraction
-    # chosen (its residual is what the fold reports, never what chooses): n (n - 1) F + n
-    # simulations instead of n^2 F
-    jobs = [(fit.space, values + fraction * steps[k], trial)
-            for k in range(n) for fraction in _LINE_FRACTIONS for j, trial in enumerate(trials) if j != k]
-    simulated = engine.run(jobs)
-    per_line = n - 1
-    per_fold = len(_LINE_FRACTIONS) * per_line
-    chosen = []
-    for k in range(n):
-        others = trials[:k] + trials[k + 1:]
-        best_objective, best = sse.sum() - sse[k] + penalty(values), None
-        for f, fraction in enumerate(_LINE_FRACTIONS):
-            start = k * per_fold + f * per_line
-            residuals = _residuals(simulated[start:start + per_line], others)
+        step = _bounded_step(curvature_rest, gradient_rest, values, fit.space.lower, fit.space.upper)
+        steps.append(step)
+        # the decrease of the other trials' objective the Gauss-Newton model promises at fraction f:
+        # -(2 f g's + f^2 s'Hs)
+        predicted.append((float(gradient_rest @ step), float(step @ curvature_rest @ step)))
+    # backtracking along each fold's line, all folds' next fraction simulated at once: the other
+    # trials first; the left-out trial only at the fraction chosen (its residual is what the fold
+    # reports, never what chooses). A fraction is taken when it gives at least _SUFFICIENT of the
+    # decrease promised; most folds take the full step, so a fold costs about n - 1 simulations.
+    chosen: list[float | None] = [None] * n
+    best = [(sse.sum() - sse[k] + penalty(values), None) for k in range(n)]
+    # a fold whose step promises nothing (every parameter held at a bound) stays at the full fit
+    open_folds = [k for k in range(n) if -(2.0 * predicted[k][0] + predicted[k][1]) > 0.0]
+    for fraction in _LINE_FRACTIONS:
+        if not open_folds:
+            break
+        jobs = [(fit.space, values + fraction * steps[k], trial)
+                for k in open_folds for j, trial in enumerate(trials) if j != k]
+        simulated = engine.run(jobs)
+        still_open = []
+        for i, k in enumerate(open_folds):
+            others = trials[:k] + trials[k + 1:]
+            residuals = _residuals(simulated[i * (n - 1):(i + 1) * (n - 1)], others)
             objective = sum(float(np.sum(r ** 2)) for r in residuals) + penalty(values + fraction * steps[k])
-            if objective < best_objective:
-                best_objective, best = objective, fraction
-        chosen.append(best)
+            g_s, s_h_s = predicted[k]
+            promised = -(2.0 * fraction * g_s + fraction ** 2 * s_h_s)
+            start = sse.sum() - sse[k] + penalty(values)
+            if objective < best[k][0]:
+                best[k] = (objective, fraction)
+            if start - objective >= _SUFFICIENT * promised:
+                chosen[k] = fraction
+            else:
+                still_open.append(k)
+        open_folds = still_open
+    for k in open_folds:  # no fraction gave enough: the best one tried, if it beats the full fit
+        chosen[k] = best[k][1]
     moved = [k for k in range(n) if chosen[k] is not None]
     left_out = engine.run((fit.space, values + chosen[k] * steps[k], trials[k]) for k in moved)
     out = [r.copy() for r in fit.residuals]

@@ -53,7 +53,9 @@ class Candidate:
     lr_statistic: float = 0.0
     p_value: float = 1.0
     identifiable: bool = False
-    heldout_gain: float = 0.0
+    heldout_gain: float = math.nan
+    """1 - held-out SSE / the current model's; NaN for a candidate screened out (never refitted
+    jointly, never scored on held-out trials)."""
     bic: float = math.nan
     passes: bool = False
     reasons: list[str] = field(default_factory=list)
@@ -204,7 +206,10 @@ def run_round(engine: Engine, subject: Subject, current: Fit, effects: tuple[str
         if candidate.name not in refitted:
             candidate.reasons = [f"screen not significant (p = {candidate.screen_p_value:.2g})"
                                  if candidate.screen_p_value >= level else "screened out by better candidates"]
-            _score(engine, candidate, current, trials)  # the refitted are scored on their joint fit
+            # no held-out score: it cannot make a screened-out candidate pass, and its leave-one-
+            # trial-out line searches were a fifth of a run (of a fit that was never the candidate's)
+            candidate.identifiable = _switched_on(candidate.fit, candidate.name)
+            candidate.bic = _bic(candidate.fit)
     for k, candidate in enumerate(promising[:MAX_JOINT_FITS]):
         progress(f"round {index}: joint fit of {candidate.name} ({k + 1}/{min(len(promising), MAX_JOINT_FITS)})")
         start = {**candidate.fit.as_dict(), **warm_starts.get(candidate.name, {})}

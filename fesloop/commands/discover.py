@@ -183,7 +183,8 @@ def _print_summary(report: dict, discovery, report_path: Path) -> None:
     print("  candidates (held-out RMS deg, lower is better):")
     for c in report["candidates"]:
         verdict_text = "PASS" if c["passes"] else "; ".join(c["reasons"])
-        print(f"    round {c['round']} {c['name']:<26} {c['score']:.3f}  {verdict_text}")
+        score = "  -  " if c["score"] is None else f"{c['score']:.3f}"  # screened out: not scored
+        print(f"    round {c['round']} {c['name']:<26} {score}  {verdict_text}")
     for pair in report["confounded"]:
         print(f"  confounded: {' and '.join(pair)} (these trials cannot tell them apart)")
     print(f"  gap (RMS deg, hip+knee): before {report['gap_before_deg']:.2f} "
