@@ -32,9 +32,11 @@ Timing error of a message: the monotonic time just before its ``put`` minus its 
 Zenoh: the replayer is a node named ``replayer`` in the namespace ``prefix + namespace``
 (``replay/leg``; its liveliness token is ``replay/leg/@node/replayer``), and ``wait_for`` names
 nodes of that namespace it waits for before sending anything (a recorder started with
-``namespace = "replay/leg"``). Publishers keep the session's QoS: the control topics express,
-real-time priority, congestion control DROP; at ``rate = inf`` congestion control is BLOCK, so
-that no message is dropped when the receivers fall behind.
+``namespace = "replay/leg"``). Publishers keep the session's priorities (the control topics
+express, real-time priority) but not its DROP congestion control: a replay sends every message
+of the recording, so a receiver that falls behind makes the next ones late (the timing error
+says by how much), never lost. With DROP, a replay at the recorded rate beside a test suite on
+two cores lost 3 of 500 joint states into a fresh recorder.
 """
 
 from __future__ import annotations
@@ -245,14 +247,13 @@ class Replayer:
     def _declare(self) -> list:
         import zenoh
 
-        block = math.isinf(self.rate)
         publishers = []
         for message in self.plan.messages:
             publisher = self._publishers.get(message.topic)
             if publisher is None:
                 key = self.prefix + message.topic
                 relative = self.plan.recording.relative(message.topic)
-                congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+                congestion = zenoh.CongestionControl.BLOCK  # every message (see the module docstring)
                 if relative in CONTROL_TOPICS:
                     publisher = self.session.declare_publisher(key, congestion_control=congestion,
                                                                priority=zenoh.Priority.REAL_TIME, express=True)

@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     say = _printer()
 
     # a publisher on the recorded timing: its Zenoh threads must get the CPU when they wake, or
-    # their transmission queues overflow and drop (DROP congestion control)
+    # their transmission queues fill and the puts wait (BLOCK: late, not lost)
     prefer_short_waits()
 
     try:
