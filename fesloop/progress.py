@@ -17,6 +17,8 @@ nothing is redrawn, so a log stays readable.
 
 from __future__ import annotations
 
+import io
+import os
 import re
 import shutil
 import sys
@@ -25,6 +27,16 @@ from contextlib import contextmanager
 from typing import Iterator, TextIO
 
 __all__ = ["Progress", "shown", "step", "is_progress_line"]
+
+
+def _columns(stream: TextIO) -> int:
+    """The width of the terminal `stream` draws on (stderr's, not stdout's: stdout may be a pipe
+    while the bar is on a terminal); $COLUMNS or 100 where the terminal does not say."""
+    try:
+        columns = os.get_terminal_size(stream.fileno()).columns
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+        columns = 0
+    return columns or shutil.get_terminal_size((100, 20)).columns
 
 _LINE = re.compile(r"^\[ *\d+\.\d s\] ")  # how every line of a display starts
 _FRACTION = re.compile(r"\((\d+)/(\d+)\)\s*$")  # "screening fatigue (3/7)"
@@ -104,7 +116,7 @@ class Progress:
         now = time.perf_counter()
         if self.quiet or (not force and now - self._drawn_at < self.redraw_s):
             return
-        width = shutil.get_terminal_size((100, 20)).columns
+        width = _columns(self.stream)
         bar = ""
         if self.total and self.done is not None:
             filled = int(20 * min(self.done, self.total) / self.total)

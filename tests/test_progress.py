@@ -3,8 +3,11 @@ a bounded rate in a pipe or log, and a recording's reading shown through it."""
 
 from __future__ import annotations
 
+import fcntl
 import io
 import os
+import struct
+import termios
 import time
 
 from fesloop.analysis.recording import read_session
@@ -29,8 +32,15 @@ def test_off_a_terminal_messages_are_lines_and_counts_are_rate_limited():
     step("nobody is listening", done=1)  # outside a display: nothing, no error
 
 
-def test_on_a_terminal_one_line_is_redrawn_with_a_bar():
+def _terminal(columns: int):
+    """A pty (leader fd, follower fd) whose window is `columns` wide, as a terminal says."""
     leader, follower = os.openpty()
+    fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, columns, 0, 0))
+    return leader, follower
+
+
+def test_on_a_terminal_one_line_is_redrawn_with_a_bar():
+    leader, follower = _terminal(120)
     with os.fdopen(follower, "w", buffering=1) as terminal:
         assert terminal.isatty()
         progress = Progress("discover", stream=terminal, redraw_s=0.0)
@@ -43,6 +53,19 @@ def test_on_a_terminal_one_line_is_redrawn_with_a_bar():
     assert "discover [##########..........] 5/10 round 1: screening fatigue (5/10)" in written
     assert "discover [####################] 10/10 round 1: screened" in written
     assert written.rstrip().endswith("discover: finished")
+
+
+def test_the_redrawn_line_fits_the_terminal_it_is_drawn_on():
+    """The width is the progress stream's own terminal's, whatever stdout is (a pipe here)."""
+    leader, follower = _terminal(40)
+    with os.fdopen(follower, "w", buffering=1) as terminal:
+        progress = Progress("discover", stream=terminal, redraw_s=0.0)
+        progress("round 1: screening recruitment_nonlinearity (6/6)")
+        written = os.read(leader, 65536).decode()
+        progress.close("finished")
+    os.close(leader)
+    drawn = written.split("\r\x1b[K")[-1]
+    assert drawn.startswith("[   0.0 s] discover [") and len(drawn) == 39, repr(drawn)  # one column spare
 
 
 def test_reading_a_recording_reports_its_progress(tmp_path):
