@@ -28,9 +28,10 @@ pytestmark = pytest.mark.slow
 # the catalogue: every one is a candidate of the first round
 OUR_FORMS = ("fatigue", "fatigue_reserve", "stretch_reflex", "passive_hysteresis", "joint_friction",
              "recruitment_nonlinearity")
-# named through the CLI: a fatigue (a state of its own), a hysteresis (a memory of the path) and
-# a friction (a velocity term); all six: --sweep ours
-NAMED_THROUGH_CLI = ("fatigue", "passive_hysteresis", "joint_friction")
+# named through the CLI: a hysteresis (a memory of the path) and a friction (a velocity term);
+# all six: --sweep ours (and --confusion). A fatigue (a state of its own) is named in
+# test_discover_names_an_effect_of_another_functional_form, from another author's states
+NAMED_THROUGH_CLI = ("passive_hysteresis", "joint_friction")
 # a fatigue with other states than ours; all six other forms: --sweep other
 OTHER_FORMS = ("fatigue_three_compartment",)
 # a reflex (delayed, velocity-driven) under mismatch; all six: --sweep mismatch
@@ -137,7 +138,8 @@ def test_no_hidden_effect_gives_none_and_leaves_the_model_as_it_was(tmp_path):
     assert discovery.violations == [] and discovery.term is None
 
 
-@pytest.mark.parametrize("pair", [("fatigue", "joint_friction")])  # the other pair: --sweep pairs
+# the other pair (fatigue with joint friction, twice this one's time): --sweep pairs
+@pytest.mark.parametrize("pair", [("stretch_reflex", "recruitment_nonlinearity")])
 def test_two_hidden_effects_are_both_found(pair, tmp_path):
     discovery, heldout = _discover(pair, 3, tmp_path)
     assert set(discovery.effects) == set(pair), [(r.winner, r.note) for r in discovery.selection.rounds]
@@ -333,8 +335,11 @@ def test_the_report_and_figures_show_the_evidence(cli_discovery):
     for key in ("effect", "effects", "gap_before_deg", "gap_after_deg", "candidates", "trials"):
         assert key in data
     winner = next(c for c in data["candidates"] if c["round"] == 1 and c["name"] == EVIDENCE)
-    assert winner["passes"] and winner["score"] < min(c["score"] for c in data["candidates"]
-                                                       if c["round"] == 1 and c["name"] != EVIDENCE)
+    others = [c for c in data["candidates"] if c["round"] == 1 and c["name"] != EVIDENCE]
+    assert winner["passes"] and winner["score"] < min(c["score"] for c in others if c["joint_fit"])
+    # a candidate screened out was never refitted jointly: no held-out score, and its reason says why
+    assert all(c["score"] is None and c["heldout_gain"] is None and c["reasons"][0].startswith("scree")
+               for c in others if not c["joint_fit"])
     assert winner["params"]["knee_torque"]["ci95"][0] > 0.0
     held = [t for t in data["trials"] if t["heldout"]]
     assert len(held) == 2 and all(t["gap_after_leave_one_out_deg"] is None for t in held)
