@@ -46,3 +46,11 @@ def cli(*args) -> subprocess.CompletedProcess:
         except SystemExit as exit_:
             status = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 1)
     return subprocess.CompletedProcess(["fesloop", *map(str, args)], status, out.getvalue(), err.getvalue())
+
+
+def pytest_collection_modifyitems(config, items):
+    """The `slow` tests (`discover` runs: minutes of both cores) first, the rest in their order.
+    With the README's `-n 2` one worker starts on them while the other runs the sessions and
+    CLI tests, which mostly wait on the wall clock; last, they would be the run's long tail.
+    The sort is stable, so a module's tests keep their order (its fixtures are shared)."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
