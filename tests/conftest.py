@@ -54,3 +54,24 @@ def pytest_collection_modifyitems(config, items):
     CLI tests, which mostly wait on the wall clock; last, they would be the run's long tail.
     The sort is stable, so a module's tests keep their order (its fixtures are shared)."""
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_leg_model():
+    """The leg model's kernels (the integrator, the feedforward's inverse model) compiled into
+    numba's cache before a test starts a node. On a fresh machine the first process to need them
+    compiles them for half a minute or more; a session's plant doing that while the other worker
+    compiled too missed its start-up timeout. So each worker runs a two-tick offline loop of the
+    demo session first, under a lock in the cache directory: one compiles, the other waits and
+    then loads the cache."""
+    import fcntl
+
+    from fesloop.leg import compile_cache
+    from fesloop.nodes.config import load_session
+    from fesloop.nodes.offline import run_offline
+
+    directory = compile_cache.configure()
+    directory.mkdir(parents=True, exist_ok=True)
+    with open(directory / "compiling.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        run_offline(load_session(REPO / "configs" / "demo.toml"), ticks=2)
