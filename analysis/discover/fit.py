@@ -317,7 +317,8 @@ def heldout_residuals(engine: Engine, fit: Fit, trials: list[PreparedTrial], pri
     # reports, never what chooses). A fraction is taken when it gives at least _SUFFICIENT of the
     # decrease promised; most folds take the full step, so a fold costs about n - 1 simulations.
     chosen: list[float | None] = [None] * n
-    best = [(sse.sum() - sse[k] + penalty(values), None) for k in range(n)]
+    at_fit = [sse.sum() - sse[k] + penalty(values) for k in range(n)]  # each fold's objective at the full fit
+    best = [(objective, None) for objective in at_fit]
     # a fold whose step promises nothing (every parameter held at a bound) stays at the full fit
     open_folds = [k for k in range(n) if -(2.0 * predicted[k][0] + predicted[k][1]) > 0.0]
     for fraction in _LINE_FRACTIONS:
@@ -333,10 +334,9 @@ def heldout_residuals(engine: Engine, fit: Fit, trials: list[PreparedTrial], pri
             objective = sum(float(np.sum(r ** 2)) for r in residuals) + penalty(values + fraction * steps[k])
             g_s, s_h_s = predicted[k]
             promised = -(2.0 * fraction * g_s + fraction ** 2 * s_h_s)
-            start = sse.sum() - sse[k] + penalty(values)
             if objective < best[k][0]:
                 best[k] = (objective, fraction)
-            if start - objective >= _SUFFICIENT * promised:
+            if at_fit[k] - objective >= _SUFFICIENT * promised:
                 chosen[k] = fraction
             else:
                 still_open.append(k)
