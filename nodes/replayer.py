@@ -247,13 +247,13 @@ class Replayer:
     def _declare(self) -> list:
         import zenoh
 
+        congestion = zenoh.CongestionControl.BLOCK  # every message (see the module docstring)
         publishers = []
         for message in self.plan.messages:
             publisher = self._publishers.get(message.topic)
             if publisher is None:
                 key = self.prefix + message.topic
                 relative = self.plan.recording.relative(message.topic)
-                congestion = zenoh.CongestionControl.BLOCK  # every message (see the module docstring)
                 if relative in CONTROL_TOPICS:
                     publisher = self.session.declare_publisher(key, congestion_control=congestion,
                                                                priority=zenoh.Priority.REAL_TIME, express=True)

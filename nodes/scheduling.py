@@ -46,8 +46,9 @@ SCHED_FIFO 99 probe thread beside it):
   a SCHED_FIFO process (a benchmark, `chrt -f 50 fesloop run`), it inherited the loop's own
   priority, and under SCHED_FIFO a thread of equal priority is never preempted: a loop node
   woken while the recorder held its CPU waited for it, unless the other CPU was free. It now
-  receives at `schedule_below_loop` (its Zenoh threads: the loop's nodes preempt them the moment they wake, and normal tasks cannot starve them, which would
-  make the senders wait in `put`, up to `WAIT_BEFORE_DROP_US`) and writes under the normal
+  receives at `schedule_below_loop` (its Zenoh threads: the loop's nodes preempt them the
+  moment they wake, and normal tasks cannot starve them, which would make the senders wait in
+  `put`, up to `WAIT_BEFORE_DROP_US`) and writes under the normal
   scheduler: its CPU is not taken from the loop, and does not count toward the real-time
   throttling budget that the loop's nodes share (95 % of each CPU, see above).
 - What none of this removes: the probe alone, with nothing of ours running, oversleeps by 1-3 ms

@@ -52,7 +52,8 @@ def pytest_collection_modifyitems(config, items):
     """The `slow` tests (`discover` runs: minutes of both cores) first, the rest in their order.
     With the README's `-n 2` one worker starts on them while the other runs the sessions and
     CLI tests, which mostly wait on the wall clock; last, they would be the run's long tail.
-    The sort is stable, so a module's tests keep their order (its fixtures are shared)."""
+    The sort is stable: the slow tests keep their order among themselves, the others theirs
+    (a module with both runs its slow ones first, on the one worker its scope is sent to)."""
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 

@@ -309,9 +309,14 @@ def heldout_residuals(engine: Engine, fit: Fit, trials: list[PreparedTrial], pri
         gradient_rest = gradient - jac_k.T @ r_k + _PRIOR_WEIGHT * scale @ (values - prior)
         step = _bounded_step(curvature_rest, gradient_rest, values, fit.space.lower, fit.space.upper)
         steps.append(step)
-        # the decrease of the other trials' objective the Gauss-Newton model promises at fraction f:
-        # -(2 f g's + f^2 s'Hs)
         predicted.append((float(gradient_rest @ step), float(step @ curvature_rest @ step)))
+
+    def promised(k: int, fraction: float) -> float:
+        """The decrease of fold k's objective (the other trials) that the Gauss-Newton model
+        promises at `fraction` of its step: -(2 f g's + f^2 s'Hs)."""
+        g_s, s_h_s = predicted[k]
+        return -(2.0 * fraction * g_s + fraction ** 2 * s_h_s)
+
     # backtracking along each fold's line, all folds' next fraction simulated at once: the other
     # trials first; the left-out trial only at the fraction chosen (its residual is what the fold
     # reports, never what chooses). A fraction is taken when it gives at least _SUFFICIENT of the
@@ -320,7 +325,7 @@ def heldout_residuals(engine: Engine, fit: Fit, trials: list[PreparedTrial], pri
     at_fit = [sse.sum() - sse[k] + penalty(values) for k in range(n)]  # each fold's objective at the full fit
     best = [(objective, None) for objective in at_fit]
     # a fold whose step promises nothing (every parameter held at a bound) stays at the full fit
-    open_folds = [k for k in range(n) if -(2.0 * predicted[k][0] + predicted[k][1]) > 0.0]
+    open_folds = [k for k in range(n) if promised(k, 1.0) > 0.0]
     for fraction in _LINE_FRACTIONS:
         if not open_folds:
             break
@@ -332,11 +337,9 @@ def heldout_residuals(engine: Engine, fit: Fit, trials: list[PreparedTrial], pri
             others = trials[:k] + trials[k + 1:]
             residuals = _residuals(simulated[i * (n - 1):(i + 1) * (n - 1)], others)
             objective = sum(float(np.sum(r ** 2)) for r in residuals) + penalty(values + fraction * steps[k])
-            g_s, s_h_s = predicted[k]
-            promised = -(2.0 * fraction * g_s + fraction ** 2 * s_h_s)
             if objective < best[k][0]:
                 best[k] = (objective, fraction)
-            if at_fit[k] - objective >= _SUFFICIENT * promised:
+            if at_fit[k] - objective >= _SUFFICIENT * promised(k, fraction):
                 chosen[k] = fraction
             else:
                 still_open.append(k)

@@ -149,14 +149,18 @@ def _joint_fit(engine, subject: Subject, effects: tuple[str, ...], refit_base: b
     return fit_space(engine, space, trials, space.start_from(start), max_iterations=30)
 
 
+def _describe(candidate: Candidate) -> None:
+    """Identifiability and BIC of the candidate's fit (what needs no further simulation)."""
+    candidate.identifiable = _switched_on(candidate.fit, candidate.name)
+    candidate.bic = _bic(candidate.fit)
+
+
 def _score(engine, candidate: Candidate, current: Fit, trials) -> None:
     """Held-out error, its gain over the current model, identifiability and BIC."""
     fit = candidate.fit
-    space = fit.space
-    candidate.identifiable = _switched_on(fit, candidate.name)
-    fit.heldout = heldout_residuals(engine, fit, trials, _prior(space, current.as_dict(), candidate.name))
+    _describe(candidate)
+    fit.heldout = heldout_residuals(engine, fit, trials, _prior(fit.space, current.as_dict(), candidate.name))
     candidate.heldout_gain = 1.0 - fit.heldout_sse / current.heldout_sse
-    candidate.bic = _bic(fit)
 
 
 def _test(engine, candidate: Candidate, current: Fit, trials, alpha: float) -> None:
@@ -208,8 +212,7 @@ def run_round(engine: Engine, subject: Subject, current: Fit, effects: tuple[str
                                  if candidate.screen_p_value >= level else "screened out by better candidates"]
             # no held-out score: it cannot make a screened-out candidate pass, and its leave-one-
             # trial-out line searches were a fifth of a run (of a fit that was never the candidate's)
-            candidate.identifiable = _switched_on(candidate.fit, candidate.name)
-            candidate.bic = _bic(candidate.fit)
+            _describe(candidate)
     for k, candidate in enumerate(promising[:MAX_JOINT_FITS]):
         progress(f"round {index}: joint fit of {candidate.name} ({k + 1}/{min(len(promising), MAX_JOINT_FITS)})")
         start = {**candidate.fit.as_dict(), **warm_starts.get(candidate.name, {})}
