@@ -69,7 +69,12 @@ class Session:
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: queue.SimpleQueue = queue.SimpleQueue()
         self.out: list[str] = []
+        self.errors: list[str] = []
+        # one reader a pipe, for the whole session: communicate() beside the stdout reader raced
+        # it for the lines and closed the pipe under it
         threading.Thread(target=self._read, daemon=True).start()
+        self._error_reader = threading.Thread(target=lambda: self.errors.extend(self.process.stderr), daemon=True)
+        self._error_reader.start()
         self.restarted: list[subprocess.Popen] = []
         self.last_stim: Stimulation | None = None
         self.node_pids: dict[str, int] = {}
@@ -102,6 +107,12 @@ class Session:
             if text in line:
                 return line
         raise AssertionError(f"the launcher never printed {text!r}: {''.join(self.out)}")
+
+    def finish(self, timeout_s: float = 60.0) -> str:
+        """Wait for the launcher to exit by itself; what it wrote to stderr."""
+        self.process.wait(timeout=timeout_s)
+        self._error_reader.join(timeout=timeout_s)
+        return "".join(self.errors)
 
     def pid(self, name: str) -> int:
         """The pid of the node `name` the launcher started (a child of it)."""
@@ -321,7 +332,7 @@ def test_plant_killed_the_controller_commands_zero_before_any_watchdog(session):
 def test_the_launcher_names_the_lost_plant_ends_the_session_and_exits_1(session):
     session.expect("node plant lost: killed by SIGKILL")
     session.expect("ending the session: plant lost; stimulation to zero first")
-    _, err = session.process.communicate(timeout=60)
+    err = session.finish()
     assert session.process.returncode == 1, err
     assert "fesloop run: node plant lost (killed by SIGKILL)" in err
     assert zero(session.last_stim)  # the last stimulation any stimulator published
@@ -349,7 +360,7 @@ def test_lockstep_plant_frozen_only_the_controller_stops_the_stimulation_and_the
         assert internals[-1] == {"state_timeout": 1.0} and internals.count(internals[-1]) == 1
         assert not any("watchdog" in s.faults for s, _ in heard.get("stimulator/status", []))
         session.expect("node plant lost: it is stopped")
-        _, err = session.process.communicate(timeout=60)  # what the nodes say meanwhile waits in the peer's inbox
+        err = session.finish()  # what the nodes say meanwhile waits in the peer's inbox
         heard = session.record(0.5)
     finally:
         session.close()
