@@ -23,6 +23,15 @@ sessions' default, 50), else the normal scheduler with the short slice the nodes
    threads, from /proc, over the loop's own time span: `node_cpu.py`), against the ring's CPU
    a round trip (all three processes). On a shared machine the CPU per tick is the figure to
    compare; ticks/s follows the load, hence the ratios to floors measured in the same run.
+4. What bounds the loop's figures (printed first): each node's step run in this process back to
+   back and after its thread slept 0.1, 1 and 10 ms (`idle_penalty`). On this KVM guest the same
+   Python work costs 2-4x after 1 ms of idle and 4-10x after 10 ms (measured, idle machine:
+   plant 32 -> 84 -> 200 us, controller 41 -> 93 -> 190 us, stimulator 12 -> 25 -> 110 us), with
+   no cpuidle driver in the guest (so /dev/cpu_dma_latency changes nothing, tried) and partly
+   still with a SCHED_IDLE spinner keeping each vCPU busy: the caches are the host's while our
+   vCPU halts. Every node of the loop waits between its ticks (about 1 ms a hop in lockstep, 10 ms
+   at 100 Hz), so its Python work runs at the cold figure, which the bare ring, relaying without
+   work, pays only for its recv and put.
 Prints every figure with its ratio to the floor measured in the same run, and the machine's
 load average when it was measured (the machine may be shared); the last lines are issue 16's
 floors, each figure against its floor, MET or NOT MET.
@@ -263,6 +272,52 @@ def realtime_cpu(cpu: NodeCpu, summary: dict) -> dict:
     return cpu.per_tick_us(states[0].log_time_ns / 1e9, states[-1].log_time_ns / 1e9, len(states) - 1)
 
 
+IDLE_BEFORE_S = (0.0, 0.0001, 0.001, 0.01)  # back to back; the idle of a lockstep hop, of a 1 kHz and a 100 Hz tick
+
+
+def idle_penalty(directory: Path, repeats: int = 300) -> dict:
+    """The CPU (thread time, us, median) of one pass of each node's step in this process, run
+    back to back and after its thread has slept for each of `IDLE_BEFORE_S`: what the same
+    Python work costs a node that waits between ticks, as every node of the loop does. A bare
+    ring relays without such work, so it pays this only for its recv and put."""
+    import statistics
+
+    from msgspec.structs import replace
+
+    from fesloop.nodes.config import load_session
+    from fesloop.nodes.steps import ControllerStep, PlantStep, StimulatorStep
+
+    config = load_session(write_config(directory, "idle", "lockstep", 100, repeats * 2 / 100, 0, recorder=False))
+    plant, controller, stimulator = PlantStep(config), ControllerStep(config), StimulatorStep(config)
+    state = plant.start()
+    passes = {"plant": lambda: plant.update(None), "controller": lambda: controller.update(state),
+              "stimulator": lambda: stimulator.update(replace(activation, tick=tick[0]), tick[0] * config.period_s)}
+    activation, _ = controller.update(state)
+    tick = [0]
+    figures: dict = {}
+    for name, one_pass in passes.items():
+        for idle_s in IDLE_BEFORE_S:
+            costs = []
+            for _ in range(repeats):
+                if idle_s:
+                    time.sleep(idle_s)
+                started = time.thread_time_ns()
+                one_pass()
+                costs.append((time.thread_time_ns() - started) / 1e3)
+                tick[0] += 1
+            figures[name, idle_s] = statistics.median(costs)
+    return figures
+
+
+def print_idle_penalty(figures: dict) -> None:
+    print("what bounds the loop: a step's CPU after its thread was idle (median of 300, us; ratio to back to back):")
+    for name in dict.fromkeys(name for name, _ in figures):
+        hot = figures[name, 0.0]
+        cells = ", ".join(f"after {idle_s * 1e3:g} ms {figures[name, idle_s]:.0f} ({figures[name, idle_s] / hot:.1f}x)"
+                          for idle_s in IDLE_BEFORE_S[1:])
+        print(f"  {name}: back to back {hot:.0f}; {cells}")
+
+
 def print_floors(floors: list) -> None:
     """Every floor of issue 16 measured in this run: figure, floor, met or not, in one block."""
     print(f"floors ({load()}):")
@@ -304,6 +359,8 @@ def main() -> int:
                 f"a round trip (all processes); {load()}")
 
     floors: list = []
+    with tempfile.TemporaryDirectory(prefix="bench-loop-idle-") as tmp:
+        print_idle_penalty(idle_penalty(Path(tmp)))
     pong = bare_ring(2, priority, 3000)
     print(ring_line("floor, bare 2-process ping-pong", pong))
     # what a 100 Hz tick's three hops cost when every process sleeps between ticks, as in a

@@ -63,7 +63,6 @@ or differs from its offline twin.
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import math
@@ -139,10 +138,10 @@ def shipped_controller_tables() -> dict[str, dict]:
 
 
 def gait_first_pose_deg() -> tuple[float, float]:
-    with open(GAIT_CSV, encoding="utf-8") as stream:
-        rows = csv.DictReader(line for line in stream if not line.lstrip().startswith("#"))
-        first = next(rows)
-    return math.degrees(float(first["hip_angle"])), math.degrees(float(first["knee_angle"]))
+    from fesloop.leg.csvfile import read_columns
+
+    columns = read_columns(GAIT_CSV, ("hip_angle", "knee_angle"), other_columns=True)
+    return math.degrees(columns["hip_angle"][0]), math.degrees(columns["knee_angle"][0])
 
 
 def task_spec(task: str) -> dict:
