@@ -35,7 +35,6 @@ import textwrap
 import time
 from pathlib import Path
 
-import numba
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
@@ -43,6 +42,7 @@ sys.path.insert(0, str(REPO / "tests"))  # tests/reference.py: the DOP853 refere
 
 from fesloop.leg import DEFAULT_MAX_STEP, Trial, load_subject, parameter_vector, simulate, simulate_batch  # noqa: E402
 from fesloop.leg import integrator as I  # noqa: E402
+from fesloop.leg.compile_cache import numba  # noqa: E402
 from fesloop.leg.effects import effect_arrays  # noqa: E402
 from fesloop.leg.layout import (MUS_COUNT, MUS_DELAY, N_MUSCLES, P_MUSCLES, STATE_BASE,  # noqa: E402
                                 X_ACTIVATION, X_ACTIVATION_RATE)

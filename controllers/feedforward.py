@@ -92,11 +92,11 @@ import math
 from typing import Literal
 
 import msgspec
-import numba
 import numpy as np
 
 from fesloop.controllers.base import (CoContraction, JointSample, OutputLimit, ReferenceSample, check_level_limits,
                                       is_valid_period)
+from fesloop.leg.compile_cache import numba
 from fesloop.leg.equations import joint_passive_torque, joint_torques, muscle_natural_frequency, muscle_torque_of
 from fesloop.leg.layout import N_MUSCLES
 from fesloop.leg.parameters import Subject, parameter_vector

@@ -8,23 +8,20 @@ activations in [0, 1]; muscles always in the order hip_flexor, hip_extensor, kne
 knee_extensor.
 
 Parameters (`Subject`, immutable, from a subject file) are separate from state (`LegState`).
+
+The names below are loaded from their modules when first used (`fesloop.lazy_exports`), not
+when the package is: ``from fesloop.leg.layout import MUSCLES`` (the stimulator, the recorder, a CSV
+read) must not import the compiled model and numba with it.
 """
 
-from fesloop.leg import compile_cache
+from fesloop.lazy_exports import lazy_exports
 
-compile_cache.configure()  # before any kernel is decorated: a cache keyed by the kernels' sources
-
-from fesloop.leg.parameters import (JOINTS, MUSCLES, EffectConfig, Muscle, Muscles, Passive,
-                                    PassiveJoint, Segment, Subject, parameter_vector)
-from fesloop.leg.simulation import (DEFAULT_MAX_STEP, LegSimulator, SimulationResult, initial_state,
-                                    simulate, simulate_batch, state_names)
-from fesloop.leg.state import LegState
-from fesloop.leg.subject_file import dump_subject, load_subject, parse_subject, save_subject
-from fesloop.leg.trial import Trial, read_trial, write_trial
-
-__all__ = [
-    "JOINTS", "MUSCLES", "EffectConfig", "Muscle", "Muscles", "Passive", "PassiveJoint", "Segment",
-    "Subject", "parameter_vector", "DEFAULT_MAX_STEP", "LegSimulator", "SimulationResult",
-    "initial_state", "simulate", "simulate_batch", "state_names", "LegState", "dump_subject",
-    "load_subject", "parse_subject", "save_subject", "Trial", "read_trial", "write_trial",
-]
+__getattr__, __dir__, __all__ = lazy_exports(__name__, {
+    "fesloop.leg.parameters": ("JOINTS", "MUSCLES", "EffectConfig", "Muscle", "Muscles", "Passive", "PassiveJoint",
+                               "Segment", "Subject", "parameter_vector"),
+    "fesloop.leg.simulation": ("DEFAULT_MAX_STEP", "LegSimulator", "SimulationResult", "initial_state", "simulate",
+                               "simulate_batch", "state_names"),
+    "fesloop.leg.state": ("LegState",),
+    "fesloop.leg.subject_file": ("dump_subject", "load_subject", "parse_subject", "save_subject"),
+    "fesloop.leg.trial": ("Trial", "read_trial", "write_trial"),
+})

@@ -9,7 +9,10 @@ was cleared). `configure` points numba at ``<cache>/fesloop/numba-<digest>``, wh
 is a hash of every source a kernel is built from, so that any edit is a fresh compile.
 
 It must run before the first ``numba.njit(cache=True)`` is applied (numba picks a function's
-cache directory when it is decorated): `fesloop.leg` calls it first thing. ``NUMBA_CACHE_DIR``,
+cache directory when it is decorated), so every module with kernels imports numba from here,
+configured: ``from fesloop.leg.compile_cache import numba``. Nothing else imports numba, so
+a process that reads no subject file and runs no kernel (the stimulator node, `fesloop report`)
+never pays its import (about half a second of CPU). ``NUMBA_CACHE_DIR``,
 when set, is the base instead of ``$XDG_CACHE_HOME`` (default ``~/.cache``); an unwritable base
 lets numba fall back to its own places, as before.
 """
@@ -20,7 +23,7 @@ import hashlib
 import os
 from pathlib import Path
 
-__all__ = ["KERNEL_SOURCES", "sources_digest", "configure"]
+__all__ = ["KERNEL_SOURCES", "sources_digest", "configure", "numba"]
 
 _ROOT = Path(__file__).resolve().parent  # leg/ (installed as fesloop.leg)
 _FESLOOP = _ROOT.parent
@@ -50,3 +53,7 @@ def configure() -> Path:
     directory = Path(base) / f"numba-{sources_digest()}"
     numba.config.CACHE_DIR = str(directory)
     return directory
+
+
+configure()
+import numba  # noqa: E402 - configured above; the kernels' modules take it from here

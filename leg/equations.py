@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import math
 
-import numba
-
+from fesloop.leg.compile_cache import numba
 from fesloop.leg.layout import (MUS_A0, MUS_A1, MUS_A2, MUS_B1, MUS_B2, MUS_COUNT, MUS_NATURAL_FREQUENCY,
                                 P_GRAVITY, P_MUSCLES, P_PASSIVE_HIP, P_PASSIVE_KNEE, P_SHANK, P_THIGH,
                                 PAS_VISCOSITY, SEG_COM, SEG_INERTIA, SEG_LENGTH, SEG_MASS)

@@ -25,10 +25,10 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
 from fesloop.leg import equations as eq
+from fesloop.leg.compile_cache import numba
 from fesloop.leg.effects import hooks
 from fesloop.leg.layout import (MUS_COUNT, MUS_DELAY, MUS_NATURAL_FREQUENCY, N_MUSCLES, P_MUSCLES,
                                 STATE_BASE, X_ACTIVATION, X_ACTIVATION_RATE, X_HIP_ANGLE, X_HIP_VELOCITY,

@@ -19,19 +19,13 @@ import numpy as np
 from fesloop.leg import layout
 from fesloop.leg.effects import EffectArrays, effect_arrays
 from fesloop.leg.integrator import integrate, integrate_batch
+from fesloop.leg.numerics import DEFAULT_MAX_STEP
 from fesloop.leg.parameters import Subject, max_delay, parameter_vector
 from fesloop.leg.state import LegState
 from fesloop.leg.trial import Trial
 
 __all__ = ["DEFAULT_MAX_STEP", "SimulationResult", "simulate", "simulate_batch", "initial_state",
            "state_names", "LegSimulator"]
-
-DEFAULT_MAX_STEP = 2.5e-3
-"""Largest RK4 step, s; steps are shortened to land on every sample (4 steps per 10 ms).
-2.5 ms keeps stimulated 60 s trials within 1.4e-5 rad of DOP853 at rtol 1e-10, also with the
-knee driven into its steep extension stiffness by 0.8-1.0 quadriceps stimulation (worst of
-24 trials; 3.3 ms steps reached 1.7e-5 rad, 5 ms 5.6e-5). benchmarks/bench_leg.py prints the
-error, tests/test_integration.py checks 1e-4 rad."""
 
 _HISTORY_ROWS = 64  # inputs a LegSimulator's buffers hold before it moves them (a delay of 30 ms keeps 4)
 

@@ -43,6 +43,7 @@ from fesloop.leg import terms as free_terms
 from fesloop.leg.parameters import (BASE_PARAMETERS, JOINTS, MUSCLES, EffectConfig, Muscle, Muscles, Passive,
                                     PassiveJoint, Segment, Subject, parameter_info)
 from fesloop.schema import Table, invalid, number, parse, read_toml
+from fesloop.subjects import default_subject_path
 from fesloop.whole_file import write_text
 
 __all__ = ["load_subject", "parse_subject", "dump_subject", "save_subject", "update_subject_text", "subject_schema",
@@ -156,13 +157,6 @@ def subject_schema() -> dict:
     from fesloop.schema import json_schema
 
     return json_schema(SubjectTable, "fesloop subject file")
-
-
-def default_subject_path() -> Path:
-    """The shipped ``subjects/default.toml`` (installed as package data)."""
-    from importlib.resources import files
-
-    return Path(str(files("fesloop.subjects").joinpath("default.toml")))
 
 
 def load_subject(path: str | Path) -> Subject:

@@ -25,8 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba
-
+from fesloop.leg.compile_cache import numba
 from fesloop.leg.layout import (X_ACTIVATION, X_HIP_ANGLE, X_HIP_VELOCITY, X_KNEE_ANGLE,
                                 X_KNEE_VELOCITY)
 

@@ -44,7 +44,7 @@ from typing import Annotated, Literal, Union
 import msgspec
 from msgspec import Meta
 
-from fesloop.leg.simulation import DEFAULT_MAX_STEP
+from fesloop.leg.numerics import DEFAULT_MAX_STEP
 from fesloop.nodes.bus import ZenohSettings
 from fesloop.nodes.endpoints import check_endpoints
 from fesloop.nodes.scheduling import MAX_PRIORITY
@@ -213,7 +213,7 @@ class SessionConfig:
 
     def subject_files(self) -> list[Path]:
         """The subject model files this session uses (to attach to the recording)."""
-        from fesloop.leg.subject_file import default_subject_path
+        from fesloop.subjects import default_subject_path
 
         paths = []
         for model in (self.model, self.plant.model):

@@ -207,6 +207,10 @@ def _record(config: SessionConfig, settings: RecorderSettings, stop: threading.E
         print(f"{RECORDING_TO}{writer.path}", file=out, flush=True)
         bus = NodeBus(name=NODE_NAME, settings=config.zenoh, namespace=config.namespace, batched=("**",),
                       publishes=("diagnostics",))
+        # built before the bus opens (its liveliness tells the plant to start): the subject file
+        # and the leg model take the best part of a second to load, which the first joint state
+        # would otherwise wait for
+        taps = scene_taps(writer, config, out)
         previous = _install_signal_handlers(stop)
         # before our liveliness token tells the plant to start: a full collection takes 20-80 ms
         freeze_startup_heap()
@@ -216,7 +220,7 @@ def _record(config: SessionConfig, settings: RecorderSettings, stop: threading.E
         try:
             with bus:
                 use_normal_scheduler()
-                recorder = Recorder(writer, bus, scene_taps(writer, config, out))
+                recorder = Recorder(writer, bus, taps)
                 recorder.realtime_priority = receive_priority
                 while not stop.is_set():
                     recorder.service()

@@ -28,7 +28,6 @@ from fesloop.msgs.types import (Activation, Channel, ControllerSwap, EStop, Join
                                 Reference, Stimulation, StimulatorStatus)
 from fesloop.nodes.command_gate import MALFORMED, CommandGate
 from fesloop.nodes.config import SessionConfig, build_controller, build_stimulator
-from fesloop.nodes.plant_model import Plant
 
 __all__ = ["PlantStep", "ControllerStep", "StimulatorStep", "MALFORMED"]
 
@@ -38,6 +37,10 @@ class PlantStep:
     """The leg and its goniometer (`Plant`): stimulation in, the next joint state out."""
 
     def __init__(self, config: SessionConfig):
+        # here, not at the top: the stimulator and the controller host import this module too,
+        # and the plant's model brings numba (half a second of CPU) with it
+        from fesloop.nodes.plant_model import Plant
+
         settings = config.plant
         self.plant = Plant(config.plant_subject(), hip_angle=settings.initial_hip_angle,
                            knee_angle=settings.initial_knee_angle, period_s=config.period_s,

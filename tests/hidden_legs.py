@@ -38,11 +38,11 @@ import math
 from pathlib import Path
 from typing import Sequence
 
-import numba
 import numpy as np
 
 from fesloop.leg import Subject, Trial, load_subject, parameter_vector, simulate, write_trial
 from fesloop.leg import equations as eq
+from fesloop.leg.compile_cache import numba
 from fesloop.leg.layout import (MUS_A0, MUS_A1, MUS_A2, MUS_B1, MUS_B2, MUS_COUNT, P_MUSCLES,
                                 P_PASSIVE_HIP, P_PASSIVE_KNEE, PAS_VISCOSITY)
 

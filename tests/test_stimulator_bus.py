@@ -9,6 +9,7 @@ import queue
 import random
 import signal
 import time
+from pathlib import Path
 
 import pytest
 
@@ -55,6 +56,22 @@ def malformed_payloads(rng: random.Random):
     cases.append(json.dumps({**valid, "extra": 1}).encode())
     cases.append(bytes(rng.getrandbits(8) for _ in range(64)))
     return cases
+
+
+def test_the_stimulator_runs_without_the_compiled_leg_model(stimulator_config):
+    """The safety node loads the least code: no subject file, no numba (half a second of CPU at
+    each start, and tens of MB): its running process maps neither numba's nor llvmlite's
+    libraries, while it does map Zenoh's."""
+    with open_peer() as peer:
+        process = start_node("stimulator", stimulator_config, [peer.endpoint])
+        try:
+            peer.wait_alive("stimulator")
+            libraries = {line.split()[-1] for line in Path(f"/proc/{process.pid}/maps").read_text().splitlines()
+                         if line.rstrip().endswith(".so") or ".so." in line}
+        finally:
+            stop_node(process)
+    assert any("zenoh" in path for path in libraries), libraries
+    assert not [path for path in libraries if "numba" in path or "llvmlite" in path]
 
 
 def test_whatever_arrives_what_leaves_is_within_limits(stimulator_config):

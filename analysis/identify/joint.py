@@ -24,10 +24,10 @@ writes them into one and into the integrator's vector (`parameter_values`, `with
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 from fesloop.leg import equations as eq
+from fesloop.leg.compile_cache import numba
 from fesloop.leg.parameters import ParameterSpace, Subject, parameter_vector
 
 __all__ = ["JOINT_INDEX", "PARAMETERS", "inertia", "gravity_torque", "gravity_stiffness", "passive_torques",

@@ -36,7 +36,9 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--port {args.port}: " + ("expected a port in 0..65535" if args.name == "viewer"
                                                     else "only the viewer serves on a port"))
 
-    config = load_session(args.config)
+    # only the plant and the controller host build from the subject, the controller and the reference
+    # tables; the stimulator reads no subject file, so it never loads the compiled model (numba)
+    config = load_session(args.config, check_parts=args.name in ("plant", "controller"))
     # a secured session's node presents its own credentials: its name is its certificate's
     config = dataclasses.replace(config, zenoh=dataclasses.replace(endpoint_settings(args, config.zenoh),
                                                                    identity=args.name))

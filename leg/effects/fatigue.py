@@ -9,8 +9,7 @@ recovers all the time (as Ding's and most fitness models do). Null: fatigue_rate
 stays at its rested value 1.
 """
 
-import numba
-
+from fesloop.leg.compile_cache import numba
 from fesloop.leg.effects.spec import EffectParameter, EffectSpec
 from fesloop.leg.layout import MUSCLES, N_MUSCLES
 

@@ -14,8 +14,7 @@ rested value 1 and min(A, 1) = A.
 
 import math
 
-import numba
-
+from fesloop.leg.compile_cache import numba
 from fesloop.leg.effects.spec import EffectParameter, EffectSpec
 from fesloop.leg.layout import MUSCLES, N_MUSCLES
 

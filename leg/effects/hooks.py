@@ -9,9 +9,9 @@ without numba's runtime (`fesloop.leg.integrator`): they must not allocate (no n
 array copies or slice assignments); scalars and writes into the arrays they get are fine.
 """
 
-import numba
 
 from fesloop.leg import terms
+from fesloop.leg.compile_cache import numba
 from fesloop.leg.effects import (fatigue, fatigue_reserve, joint_friction, passive_hysteresis,
                                   recruitment_nonlinearity, stretch_reflex)
 

@@ -10,8 +10,7 @@ dimensionless. s = e = 1 is plain smoothed Coulomb friction. Null: F_hip = F_kne
 
 import math
 
-import numba
-
+from fesloop.leg.compile_cache import numba
 from fesloop.leg.effects.spec import EffectParameter, EffectSpec
 from fesloop.leg.layout import X_HIP_VELOCITY, X_KNEE_VELOCITY
 

@@ -12,8 +12,7 @@ dimensionless, smoothing_velocity rad/s, memory_angle rad. Null: fraction = 0.
 
 import math
 
-import numba
-
+from fesloop.leg.compile_cache import numba
 from fesloop.leg.effects.spec import EffectParameter, EffectSpec
 from fesloop.leg.equations import joint_passive_torque
 from fesloop.leg.layout import X_HIP_ANGLE, X_HIP_VELOCITY, X_KNEE_ANGLE, X_KNEE_VELOCITY

@@ -12,8 +12,7 @@ saturation = 1 (the defaults) is the plain sigmoid. Null: weight = 0.
 
 import math
 
-import numba
-
+from fesloop.leg.compile_cache import numba
 from fesloop.leg.effects.spec import EffectParameter, EffectSpec
 
 CODE = 5

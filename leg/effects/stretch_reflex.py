@@ -14,8 +14,7 @@ N m s/rad, delay s, length_gain N m/rad, the length thresholds rad (knee flexion
 and stages dimensionless. Null: gain = 0 with length_gain = 0 (its default).
 """
 
-import numba
-
+from fesloop.leg.compile_cache import numba
 from fesloop.leg.effects.spec import EffectParameter, EffectSpec
 from fesloop.leg.layout import X_KNEE_ANGLE, X_KNEE_VELOCITY
 
