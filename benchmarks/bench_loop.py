@@ -272,7 +272,9 @@ def realtime_cpu(cpu: NodeCpu, summary: dict) -> dict:
     return cpu.per_tick_us(states[0].log_time_ns / 1e9, states[-1].log_time_ns / 1e9, len(states) - 1)
 
 
-IDLE_BEFORE_S = (0.0, 0.0001, 0.001, 0.01)  # back to back; the idle of a lockstep hop, of a 1 kHz and a 100 Hz tick
+# back to back; a short wait; a node's wait in lockstep (the other two nodes' turns) or a 1 kHz
+# tick; a 100 Hz tick
+IDLE_BEFORE_S = (0.0, 0.0001, 0.001, 0.01)
 
 
 def idle_penalty(directory: Path, repeats: int = 300) -> dict:
@@ -290,10 +292,11 @@ def idle_penalty(directory: Path, repeats: int = 300) -> dict:
     config = load_session(write_config(directory, "idle", "lockstep", 100, repeats * 2 / 100, 0, recorder=False))
     plant, controller, stimulator = PlantStep(config), ControllerStep(config), StimulatorStep(config)
     state = plant.start()
+    activation, _ = controller.update(state)
+    stimulator.activate()  # armed: the activations reach the channels, as in a session
+    tick = [0]  # the stimulator's commands and clock move on, as in a session
     passes = {"plant": lambda: plant.update(None), "controller": lambda: controller.update(state),
               "stimulator": lambda: stimulator.update(replace(activation, tick=tick[0]), tick[0] * config.period_s)}
-    activation, _ = controller.update(state)
-    tick = [0]
     figures: dict = {}
     for name, one_pass in passes.items():
         for idle_s in IDLE_BEFORE_S:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import fcntl
 import io
 import os
+import select
 import struct
 import termios
 import time
@@ -39,6 +40,21 @@ def _terminal(columns: int):
     return leader, follower
 
 
+def _read_terminal(leader: int, until: str | None = None, quiet_s: float = 0.3, timeout_s: float = 5.0) -> str:
+    """What the terminal shows until `until` has been written (None: until nothing more comes
+    for `quiet_s`), within `timeout_s`: a pty hands a reader the writes as they arrive, and one
+    read need not hold them all."""
+    written = ""
+    deadline = time.monotonic() + timeout_s
+    while (until is None or until not in written) and (remaining := deadline - time.monotonic()) > 0:
+        if not select.select([leader], [], [], remaining if until is not None else min(quiet_s, remaining))[0]:
+            if until is None:
+                break
+            continue
+        written += os.read(leader, 65536).decode()
+    return written
+
+
 def test_on_a_terminal_one_line_is_redrawn_with_a_bar():
     leader, follower = _terminal(120)
     with os.fdopen(follower, "w", buffering=1) as terminal:
@@ -47,7 +63,7 @@ def test_on_a_terminal_one_line_is_redrawn_with_a_bar():
         progress("round 1: screening fatigue (5/10)")
         progress.update("round 1: screened", done=10, total=10)
         progress.close("finished")
-        written = os.read(leader, 65536).decode()
+        written = _read_terminal(leader, until="discover: finished")
     os.close(leader)
     assert written.count("\r\x1b[K") >= 3  # each draw overwrites the line in place
     assert "discover [##########..........] 5/10 round 1: screening fatigue (5/10)" in written
@@ -61,7 +77,7 @@ def test_the_redrawn_line_fits_the_terminal_it_is_drawn_on():
     with os.fdopen(follower, "w", buffering=1) as terminal:
         progress = Progress("discover", stream=terminal, redraw_s=0.0)
         progress("round 1: screening recruitment_nonlinearity (6/6)")
-        written = os.read(leader, 65536).decode()
+        written = _read_terminal(leader)
         progress.close("finished")
     os.close(leader)
     drawn = written.split("\r\x1b[K")[-1]
