@@ -25,13 +25,15 @@ sessions' default, 50), else the normal scheduler with the short slice the nodes
    compare; ticks/s follows the load, hence the ratios to floors measured in the same run.
 4. What bounds the loop's figures (printed first): each node's step run in this process back to
    back and after its thread slept 0.1, 1 and 10 ms (`idle_penalty`). On this KVM guest the same
-   Python work costs 2-4x after 1 ms of idle and 4-10x after 10 ms (measured, idle machine:
-   plant 32 -> 84 -> 200 us, controller 41 -> 93 -> 190 us, stimulator 12 -> 25 -> 110 us), with
-   no cpuidle driver in the guest (so /dev/cpu_dma_latency changes nothing, tried) and partly
-   still with a SCHED_IDLE spinner keeping each vCPU busy: the caches are the host's while our
-   vCPU halts. Every node of the loop waits between its ticks (about 1 ms a hop in lockstep, 10 ms
-   at 100 Hz), so its Python work runs at the cold figure, which the bare ring, relaying without
-   work, pays only for its recv and put.
+   Python work costs 1.4-3.6x as much CPU after 1 ms of idle and 2.7-10x after 10 ms (medians
+   of 300, eight runs on 2026-12-18, the machine otherwise idle; e.g. plant 32 -> 84 -> 200 us,
+   controller 41 -> 93 -> 190 us, stimulator 12 -> 25 -> 110 us). The guest has no cpuidle
+   driver, so /dev/cpu_dma_latency changes nothing (tried); a SCHED_IDLE spinner keeping each
+   vCPU busy removed part of it only: the caches are the host's while our vCPU halts. Every node
+   of the loop waits between its ticks (the other two nodes' turns in lockstep, 10 ms at
+   100 Hz), so its Python work runs at the cold figure, which the bare ring, relaying without
+   work, pays only for its recv and put. (Polling the input with sched_yield instead of
+   blocking, tried, made lockstep slower: 793 against 1157 ticks/s, three pollers on 2 cores.)
 Prints every figure with its ratio to the floor measured in the same run, and the machine's
 load average when it was measured (the machine may be shared); the last lines are issue 16's
 floors, each figure against its floor, MET or NOT MET.
@@ -299,6 +301,9 @@ def idle_penalty(directory: Path, repeats: int = 300) -> dict:
               "stimulator": lambda: stimulator.update(replace(activation, tick=tick[0]), tick[0] * config.period_s)}
     figures: dict = {}
     for name, one_pass in passes.items():
+        for _ in range(repeats // 5):  # warm: the first passes load what later ones find ready
+            one_pass()
+            tick[0] += 1
         for idle_s in IDLE_BEFORE_S:
             costs = []
             for _ in range(repeats):
