@@ -184,7 +184,7 @@ def launch(config_path: str | Path, *, progress=say, live: bool = False) -> Laun
             while plant.poll() is None or plant.returncode != 0:
                 if not said_waiting and result.plant_diagnostics is None and time.monotonic() - started_s > 5.0:
                     progress("  waiting for the nodes to start (a first run compiles the leg model's integrator: "
-                             "about half a minute, cached after that)")
+                             "half a minute to two minutes, cached after that)")
                     said_waiting = True
                 if recorder_watch is not None and _recorder_lost(recorder_watch, config, result, processes, progress):
                     stop_requested.set()
