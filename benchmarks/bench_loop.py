@@ -284,6 +284,7 @@ def idle_penalty(directory: Path, repeats: int = 300) -> dict:
     back to back and after its thread has slept for each of `IDLE_BEFORE_S`: what the same
     Python work costs a node that waits between ticks, as every node of the loop does. A bare
     ring relays without such work, so it pays this only for its recv and put."""
+    import itertools
     import statistics
 
     from msgspec.structs import replace
@@ -296,14 +297,18 @@ def idle_penalty(directory: Path, repeats: int = 300) -> dict:
     state = plant.start()
     activation, _ = controller.update(state)
     stimulator.activate()  # armed: the activations reach the channels, as in a session
-    tick = [0]  # the stimulator's commands and clock move on, as in a session
+    ticks = itertools.count(1)
+
+    def stimulator_pass():  # its commands and its clock move on, as in a session
+        tick = next(ticks)
+        stimulator.update(replace(activation, tick=tick), tick * config.period_s)
+
     passes = {"plant": lambda: plant.update(None), "controller": lambda: controller.update(state),
-              "stimulator": lambda: stimulator.update(replace(activation, tick=tick[0]), tick[0] * config.period_s)}
+              "stimulator": stimulator_pass}
     figures: dict = {}
     for name, one_pass in passes.items():
         for _ in range(repeats // 5):  # warm: the first passes load what later ones find ready
             one_pass()
-            tick[0] += 1
         for idle_s in IDLE_BEFORE_S:
             costs = []
             for _ in range(repeats):
@@ -312,7 +317,6 @@ def idle_penalty(directory: Path, repeats: int = 300) -> dict:
                 started = time.thread_time_ns()
                 one_pass()
                 costs.append((time.thread_time_ns() - started) / 1e3)
-                tick[0] += 1
             figures[name, idle_s] = statistics.median(costs)
     return figures
 
