@@ -25,8 +25,8 @@ sessions' default, 50), else the normal scheduler with the short slice the nodes
    compare; ticks/s follows the load, hence the ratios to floors measured in the same run.
 4. What bounds the loop's figures (printed first): each node's step run in this process back to
    back and after its thread slept 0.1, 1 and 10 ms (`idle_penalty`). On this KVM guest the same
-   Python work costs 1.4-3.6x as much CPU after 1 ms of idle and 2.7-10x after 10 ms (medians
-   of 300, eight runs on 2026-12-18, the machine otherwise idle; e.g. plant 32 -> 84 -> 200 us,
+   Python work costs up to 5x as much CPU after 1 ms of idle and 2.7-10x after 10 ms (medians
+   of 300, eleven runs on 2026-12-18, the machine otherwise idle; e.g. plant 32 -> 84 -> 200 us,
    controller 41 -> 93 -> 190 us, stimulator 12 -> 25 -> 110 us). The guest has no cpuidle
    driver, so /dev/cpu_dma_latency changes nothing (tried); a SCHED_IDLE spinner keeping each
    vCPU busy removed part of it only: the caches are the host's while our vCPU halts. Every node
