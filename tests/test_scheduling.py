@@ -123,8 +123,10 @@ def test_a_session_started_under_sched_fifo_keeps_its_recorder_below_the_loop(tm
                     policies = thread_policies(pid)
                 except OSError:  # it ended meanwhile
                     policies = {}
-                if policies.get(pid, (None,))[0] == os.SCHED_OTHER and len(policies) > 1:
-                    seen, recorder = policies, pid  # the writer is normal by now: its Zenoh session is open
+                # the writer is normal by now: its Zenoh session is open. The fullest view is kept,
+                # not the last: at the session's end the Zenoh threads go before the writer does
+                if policies.get(pid, (None,))[0] == os.SCHED_OTHER and len(policies) > max(1, len(seen)):
+                    seen, recorder = policies, pid
             time.sleep(0.2)
         stdout, stderr = process.communicate(timeout=120)
     finally:
