@@ -2,8 +2,8 @@
 registry.
 
 The names below are loaded from their modules when first used (`fesloop.lazy_exports`): the
-feedforward compiles the leg model's equations (numba), which a PID's host and the stimulator
-(which takes `JointSample` from `base`) must not import.
+feedforward compiles the leg model's equations (numba), which the stimulator (it takes
+`JointSample` from `base`) must not import.
 """
 
 from fesloop.lazy_exports import lazy_exports

@@ -3,7 +3,7 @@ package is.
 
 For the packages whose modules differ in weight: ``fesloop.leg`` and ``fesloop.controllers``
 hold the compiled model (numba, about half a second of CPU to import), while most of their
-users (the stimulator, the recorder, a CSV read) want a light module beside it. In the
+users (the stimulator, `fesloop report`, a CSV read) want a light module beside it. In the
 package's ``__init__``::
 
     __getattr__, __dir__, __all__ = lazy_exports(__name__, {"fesloop.leg.trial": ("Trial", "read_trial")})

@@ -10,8 +10,8 @@ knee_extensor.
 Parameters (`Subject`, immutable, from a subject file) are separate from state (`LegState`).
 
 The names below are loaded from their modules when first used (`fesloop.lazy_exports`), not
-when the package is: ``from fesloop.leg.layout import MUSCLES`` (the stimulator, the recorder, a CSV
-read) must not import the compiled model and numba with it.
+when the package is: ``from fesloop.leg.layout import MUSCLES`` (the stimulator, `fesloop report`, a
+CSV read) must not import the compiled model and numba with it.
 """
 
 from fesloop.lazy_exports import lazy_exports
