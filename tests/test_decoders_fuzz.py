@@ -6,6 +6,7 @@ never anything else; what it accepts is within its definition."""
 
 from __future__ import annotations
 
+import hmac
 import json
 import math
 import os
@@ -21,7 +22,7 @@ from fesloop.msgs.types import Activation
 from fesloop.nodes import sciencemode2 as sm2
 from fesloop.nodes.command_gate import MALFORMED, REASONS, CommandGate
 from fesloop.nodes.config import SessionTable
-from fesloop.nodes.provenance import tag
+from fesloop.nodes.provenance import TAG_BYTES, authentic, tag
 from fesloop.nodes.stimulation import StimulatorCore, channel_maxima, charge_uc, parse_stimulator_config
 from fesloop.schema import parse
 from bus_helpers import activation_payload
@@ -221,3 +222,14 @@ def test_in_realtime_a_command_older_than_the_watchdog_is_no_command_for_now():
     assert gate.counters["rejected_stale_age"] == 3 and taken[-1].seq == 3
     # without a clock to compare with (lockstep, offline), age is not judged
     assert CommandGate(KEY, max_age_s=0.1).admit(backlog[0], tag(KEY, backlog[0]), "pid@a:1", True) is not None
+
+
+@settings(max_examples=300, deadline=None)
+@given(key=st.binary(min_size=1, max_size=200), payload=st.binary(max_size=2000))
+def test_the_tag_is_the_standard_hmac_sha256_for_any_key_and_payload(key, payload):
+    """provenance computes HMAC-SHA256 from the key's pads hashed once: it must be the standard
+    library's HMAC, keys longer than SHA-256's block (hashed first) included."""
+    expected = hmac.digest(key, payload, "sha256")[:TAG_BYTES]
+    assert tag(key, payload) == expected
+    assert authentic(key, payload, expected)
+    assert not authentic(key, payload + b"x", expected) and not authentic(key + b"x", payload, expected)
