@@ -23,6 +23,10 @@ sessions' default, 50), else the normal scheduler with the short slice the nodes
    threads, from /proc, over the loop's own time span: `node_cpu.py`), against the ring's CPU
    a round trip (all three processes). On a shared machine the CPU per tick is the figure to
    compare; ticks/s follows the load, hence the ratios to floors measured in the same run.
+   What bounds it, beside: the same 3-process ring with each node's step run in its process
+   (`bare_ring(steps_config=...)`: the loop's work without its codec, signatures and node
+   runtime), one tick in flight and two (what a plant stepping a tick ahead of its answers
+   could give; the muscles' 30 ms delay would allow it exactly, see the issue note).
 4. What bounds the loop's figures (printed first): each node's step run in this process back to
    back and after its thread slept 0.1, 1 and 10 ms (`idle_penalty`). On this KVM guest the same
    Python work costs up to 5x as much CPU after 1 ms of idle and 2.7-10x after 10 ms (medians
@@ -100,7 +104,25 @@ RELAY = textwrap.dedent("""
     import sys, zenoh
     from fesloop.nodes.bus import ZenohSettings, zenoh_config
     from fesloop.nodes.scheduling import schedule_loop
-    name, listen, connect, inbound, outbound, priority = sys.argv[1:7]
+    name, listen, connect, inbound, outbound, priority, role, config_path = sys.argv[1:9]
+    work = lambda: None
+    if role != "none":  # the node's own step between receive and put, on fixed inputs
+        import itertools
+        from msgspec.structs import replace
+        from fesloop.nodes.config import load_session
+        from fesloop.nodes.steps import ControllerStep, PlantStep, StimulatorStep
+        config = load_session(config_path)
+        state = PlantStep(config).start()
+        controller = ControllerStep(config)
+        if role == "controller":
+            work = lambda: controller.update(state)
+        else:
+            activation, _ = controller.update(state)
+            stimulator, ticks = StimulatorStep(config), itertools.count(1)
+            stimulator.activate()
+            def work():
+                tick = next(ticks)
+                stimulator.update(replace(activation, tick=tick), tick * config.period_s)
     schedule_loop(int(priority))
     settings = ZenohSettings(listen=tuple(e for e in listen.split(",") if e), connect=tuple(connect.split(",")),
                              gossip=False)
@@ -111,6 +133,8 @@ RELAY = textwrap.dedent("""
         token = s.liveliness().declare_token(f"bench/@node/{name}")
         while True:
             payload = sub.recv().payload.to_bytes()
+            if payload != b"stop":
+                work()
             pub.put(payload)
             if payload == b"stop":
                 break
@@ -120,20 +144,33 @@ PAYLOAD = b"x" * 200  # about a joint state's size
 WARM_UP = 200
 
 
-def bare_ring(hops: int, realtime_priority: int, count: int, period_s: float = 0.0) -> dict:
+def bare_ring(hops: int, realtime_priority: int, count: int, period_s: float = 0.0,
+              steps_config: Path | None = None, in_flight: int = 1) -> dict:
     """The floor: `hops` processes in a ring on loopback (this one and hops - 1 relays), each
     blocked in a Zenoh FIFO channel in its main thread and publishing express to the next, as
     the loop's nodes at their leanest: no decode, no work, no callback thread. Two hops is a
     ping-pong. Round trips follow each other at once, or start every `period_s` (paced, as a
-    realtime session's ticks: every process idle in between). Returns the round trips'
-    p50/p99/max (us), round trips per second and the CPU per round trip of all the processes
-    (us)."""
+    realtime session's ticks: every process idle in between). With `steps_config` (3 hops),
+    each process also runs its node's step (`fesloop.nodes.steps`, on fixed inputs: this one
+    the plant's, the relays the controller's and the stimulator's) before it passes the payload
+    on: the loop's own work without its codec, signatures and bus runtime; `in_flight` payloads
+    circle at once (2: a loop whose plant could step a tick ahead of its answers). Returns the
+    round trips' p50/p99/max (us), round trips per second and the CPU per round trip of all the
+    processes (us)."""
     import numpy as np
     import zenoh
 
     from fesloop.nodes.bus import ZenohSettings, free_ports, zenoh_config
     from fesloop.nodes.scheduling import schedule_loop, use_normal_scheduler
 
+    plant = None
+    if steps_config is not None:
+        from fesloop.nodes.config import load_session
+        from fesloop.nodes.steps import PlantStep
+
+        plant = PlantStep(load_session(steps_config))
+        plant.start()
+    roles = ("plant", "controller", "stimulator") if steps_config is not None else ("none",) * hops
     schedule_loop(realtime_priority)  # as the nodes do; undone at the end (see below)
     ports = free_ports(hops)
     endpoints = [f"tcp/127.0.0.1:{port}" for port in ports]
@@ -143,7 +180,8 @@ def bare_ring(hops: int, realtime_priority: int, count: int, period_s: float = 0
                                         express=True, priority=zenoh.Priority.REAL_TIME)
         relays = [subprocess.Popen([sys.executable, "-c", RELAY, f"relay{index}", endpoints[index],
                                     ",".join(endpoints[:index]), f"bench/ring/{index - 1}", f"bench/ring/{index}",
-                                    str(realtime_priority)]) for index in range(1, hops)]  # a full mesh
+                                    str(realtime_priority), roles[index], str(steps_config or "")])
+                      for index in range(1, hops)]  # a full mesh
         try:
             deadline = time.monotonic() + 60
             for index in range(1, hops):
@@ -161,14 +199,20 @@ def bare_ring(hops: int, realtime_priority: int, count: int, period_s: float = 0
             cpu_start = time.process_time() + sum(process_cpu_s(r.pid) for r in relays)
             started = time.perf_counter_ns()
             next_start = time.monotonic()
+            for _ in range(in_flight - 1):
+                pub.put(PAYLOAD)
             for _ in range(count):
                 if period_s:
                     next_start += period_s
                     time.sleep(max(0.0, next_start - time.monotonic()))
                 sent = time.perf_counter_ns()
+                if plant is not None:
+                    plant.update(None)
                 pub.put(PAYLOAD)
                 back.recv()
                 rtts.append(time.perf_counter_ns() - sent)
+            for _ in range(in_flight - 1):
+                back.recv()
             wall_s = (time.perf_counter_ns() - started) / 1e9
             cpu_s = time.process_time() + sum(process_cpu_s(r.pid) for r in relays) - cpu_start
             pub.put(b"stop")
@@ -422,8 +466,18 @@ def main() -> int:
               f"= {bare_rate / ring_rate:.2f}x the bare 3-process ring's {ring_rate:.0f} round trips/s around it; "
               f"{load()}")
         print(f"  {cpu_line(bare_cpu, ring_cpu_us)}")
+        # what bounds it: the same ring with each node's step in it, one tick and two in flight
+        steps_config = write_config(directory, "ring-steps", "lockstep", 100, 10.0, priority, recorder=False)
+        with_steps = bare_ring(3, priority, ring_count, steps_config=steps_config)
+        two_in_flight = bare_ring(3, priority, ring_count, steps_config=steps_config, in_flight=2)
+        print(ring_line("what bounds lockstep: the 3-process ring with each node's step in it (no codec, "
+                        "signatures or node runtime)", with_steps) + f"; {with_steps['rate'] / ring_rate:.2f}x the ring")
+        print(ring_line("  the same, two ticks in flight (a plant a tick ahead of its answers)", two_in_flight)
+              + f"; {two_in_flight['rate'] / ring_rate:.2f}x the ring")
         floors.insert(0, ("lockstep ticks/s / bare ring", bare_rate / ring_rate, ">=", 0.8,
-                          f"{bare_rate:.0f} / {ring_rate:.0f}"))
+                          f"{bare_rate:.0f} / {ring_rate:.0f}; the ring with the steps' work "
+                          f"{with_steps['rate'] / ring_rate:.2f}x, two ticks in flight "
+                          f"{two_in_flight['rate'] / ring_rate:.2f}x"))
         result, cpu = session(directory, "lockstep", "lockstep", 100, ticks / 100, priority)
         from fesloop.analysis.recording import read_session
 
