@@ -108,7 +108,9 @@ def format_summary(summary: dict) -> str:
     ]
     priority = summary.get("realtime_priority")
     if priority is not None:  # recordings from before it was counted do not say
-        lines.append(f"  scheduling: {describe(priority)}")
+        lockstep = not priority and summary["mode"] == "lockstep"
+        why = " (lockstep keeps no deadline: SCHED_FIFO is for realtime)" if lockstep else ""
+        lines.append(f"  scheduling: {describe(priority)}{why}")
     if summary["stimulator_faults"]:
         lines.append(f"  stimulator faults: {', '.join(summary['stimulator_faults'])}")
     lines.append(f"  recording: {summary['recording']}" if summary["recording"]

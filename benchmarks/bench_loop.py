@@ -18,15 +18,16 @@ sessions' default, 50), else the normal scheduler with the short slice the nodes
    period deviation p99, late stimulations (count and share of ticks), state-to-stimulation
    latency p50/p99 and its ratio to the ping-pong's p99, and each node's CPU per tick.
 3. Lockstep: closed-loop ticks per second without the recorder (from the plant's own loop
-   time) against the ring's round trips per second, and with the recorder (from the
+   time) against the ring's round trips per second (both under the normal scheduler, as
+   lockstep runs: `SessionConfig.loop_priority`), and with the recorder (from the
    recording's receive times); and the CPU time per tick of each node process (all its
    threads, from /proc, over the loop's own time span: `node_cpu.py`), against the ring's CPU
    a round trip (all three processes). On a shared machine the CPU per tick is the figure to
    compare; ticks/s follows the load, hence the ratios to floors measured in the same run.
    What bounds it, beside: the same 3-process ring with each node's step run in its process
    (`bare_ring(steps_config=...)`: the loop's work without its codec, signatures and node
-   runtime), one tick in flight and two (what a plant stepping a tick ahead of its answers
-   could give; the muscles' 30 ms delay would allow it exactly, see the issue note).
+   runtime), one tick in flight and two (as in lockstep, whose plant steps ahead of its answers
+   by the whole ticks within the muscles' delay: 2 at 100 Hz, see fesloop.nodes.steps).
 4. What bounds the loop's figures (printed first): each node's step run in this process back to
    back and after its thread slept 0.1, 1 and 10 ms (`idle_penalty`). On this KVM guest the same
    Python work costs up to 5x as much CPU after 1 ms of idle and 2.7-10x after 10 ms (medians
@@ -453,10 +454,11 @@ def main() -> int:
             print_floors(floors)
             return 0
         ticks = 3000 if args.quick else 12000
-        # the ring just before and just after the session it is the floor of: the load moves
-        before = bare_ring(3, priority, ring_count)
+        # the ring just before and just after the session it is the floor of: the load moves.
+        # Scheduled as lockstep's nodes are: normal (SessionConfig.loop_priority)
+        before = bare_ring(3, 0, ring_count)
         bare_ticks, bare_s, bare_cpu = lockstep_without_recorder(directory, ticks, priority)
-        after = bare_ring(3, priority, ring_count)
+        after = bare_ring(3, 0, ring_count)
         print(ring_line("floor, bare 3-process ring before", before))
         print(ring_line("floor, bare 3-process ring after", after))
         ring_rate = (before["rate"] + after["rate"]) / 2
@@ -468,11 +470,11 @@ def main() -> int:
         print(f"  {cpu_line(bare_cpu, ring_cpu_us)}")
         # what bounds it: the same ring with each node's step in it, one tick and two in flight
         steps_config = write_config(directory, "ring-steps", "lockstep", 100, 10.0, priority, recorder=False)
-        with_steps = bare_ring(3, priority, ring_count, steps_config=steps_config)
-        two_in_flight = bare_ring(3, priority, ring_count, steps_config=steps_config, in_flight=2)
+        with_steps = bare_ring(3, 0, ring_count, steps_config=steps_config)
+        two_in_flight = bare_ring(3, 0, ring_count, steps_config=steps_config, in_flight=2)
         print(ring_line("what bounds lockstep: the 3-process ring with each node's step in it (no codec, "
                         "signatures or node runtime)", with_steps) + f"; {with_steps['rate'] / ring_rate:.2f}x the ring")
-        print(ring_line("  the same, two ticks in flight (a plant a tick ahead of its answers)", two_in_flight)
+        print(ring_line("  the same, two ticks in flight (a plant ahead of its answers)", two_in_flight)
               + f"; {two_in_flight['rate'] / ring_rate:.2f}x the ring")
         floors.insert(0, ("lockstep ticks/s / bare ring", bare_rate / ring_rate, ">=", 0.8,
                           f"{bare_rate:.0f} / {ring_rate:.0f}; the ring with the steps' work "

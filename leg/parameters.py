@@ -427,3 +427,9 @@ def max_delay(subject: Subject) -> float:
     return max(m.delay for m in subject.muscles)
 
 
+def min_delay(subject: Subject) -> float:
+    """The shortest activation delay of the four muscles, s: how long a stimulation level may
+    come late without any muscle having seen it yet."""
+    return min(m.delay for m in subject.muscles)
+
+

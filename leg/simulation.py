@@ -20,7 +20,7 @@ from fesloop.leg import layout
 from fesloop.leg.effects import EffectArrays, effect_arrays
 from fesloop.leg.integrator import integrate, integrate_batch
 from fesloop.leg.numerics import DEFAULT_MAX_STEP
-from fesloop.leg.parameters import Subject, max_delay, parameter_vector
+from fesloop.leg.parameters import Subject, max_delay, min_delay, parameter_vector
 from fesloop.leg.state import LegState
 from fesloop.leg.trial import Trial
 
@@ -28,6 +28,7 @@ __all__ = ["DEFAULT_MAX_STEP", "SimulationResult", "simulate", "simulate_batch",
            "state_names", "LegSimulator"]
 
 _HISTORY_ROWS = 64  # inputs a LegSimulator's buffers hold before it moves them (a delay of 30 ms keeps 4)
+LATE_MARGIN_S = 1e-9  # a level given late must still reach every muscle this long after now (see LegSimulator.hold)
 
 
 def state_names(subject: Subject) -> tuple[str, ...]:
@@ -142,6 +143,12 @@ class LegSimulator:
     Each call holds `levels` (stimulation in [0, 1], MUSCLES order) and the external torques
     (hip flexion, knee extension, N m) from the current time for `duration` s; each muscle
     sees the level after its own delay, exactly as `simulate` does with the same samples.
+
+    A level may also be given late (`hold`, then `advance_held`): a muscle sees a level only
+    after its delay, so the leg can be advanced over [t, t + duration) before the levels from
+    t_j on are known, provided t_j + (the shortest delay) > t + duration. The result is the
+    same, bit for bit, as if they had been given in time: the integrator reads no input before
+    a muscle sees it. A lockstep plant steps ahead of its answers this way (fesloop.nodes.steps).
     """
 
     def __init__(self, subject: Subject, state: LegState | None = None, *, max_step: float = DEFAULT_MAX_STEP):
@@ -150,6 +157,7 @@ class LegSimulator:
         self._effects: EffectArrays = effect_arrays(subject)
         self._max_step = float(max_step)
         self._max_delay = max_delay(subject)
+        self.min_delay = min_delay(subject)  # s: how late a level may be given (`hold`)
         state = state if state is not None else initial_state(subject)
         self._x = state.to_vector()
         if self._x.size != layout.STATE_BASE + self._effects.n_states:
@@ -177,15 +185,29 @@ class LegSimulator:
         """Hold `levels` and `torques` from now for `duration` s; returns the new state."""
         if not duration > 0.0:
             raise ValueError(f"LegSimulator.advance: duration must be > 0 s, got {duration!r}")
-        levels = np.asarray(levels, dtype=float).reshape(layout.N_MUSCLES)
-        torques = np.asarray(torques, dtype=float).reshape(2)
-        if self._end == self._history_times.size:
-            self._make_room()
-        row = self._end
-        self._history_times[row] = self.time
-        self._history_levels[row] = levels
-        self._history_torques[row] = torques
-        self._end = row + 1
+        self._push(self.time, levels, torques)
+        return self.advance_held(duration)
+
+    def hold(self, at_time: float, levels) -> None:
+        """Hold `levels` from `at_time` (s) on, given late: `at_time` may lie before now as long
+        as no muscle has seen it yet (at_time + min_delay > now), and after the last level given.
+        The external torques held go on (they reach the leg without delay)."""
+        at_time = float(at_time)
+        if self._end > self._first and not at_time > self._history_times[self._end - 1]:
+            raise ValueError(f"LegSimulator.hold: at_time {at_time!r} s is not after the last input "
+                             f"({float(self._history_times[self._end - 1])!r} s)")
+        if not at_time + self.min_delay > self.time + LATE_MARGIN_S:
+            raise ValueError(f"LegSimulator.hold: levels from {at_time!r} s come too late: a muscle "
+                             f"{self.min_delay!r} s behind has seen {self.time!r} s already")
+        torques = self._history_torques[self._end - 1] if self._end > self._first else (0.0, 0.0)
+        self._push(at_time, levels, np.array(torques))
+
+    def advance_held(self, duration: float) -> LegState:
+        """Advance `duration` s on the inputs given so far (`advance`, `hold`); the caller
+        answers for every level that muscles would see before now + duration having been given.
+        Returns the new state."""
+        if not duration > 0.0:
+            raise ValueError(f"LegSimulator.advance_held: duration must be > 0 s, got {duration!r}")
         self._forget_old_inputs()
         end = self.time + float(duration)
         self._output_time[0] = end
@@ -196,6 +218,17 @@ class LegSimulator:
         self._x = out[0]
         self.time = end
         return self.state
+
+    def _push(self, at_time: float, levels, torques) -> None:
+        levels = np.asarray(levels, dtype=float).reshape(layout.N_MUSCLES)
+        torques = np.asarray(torques, dtype=float).reshape(2)
+        if self._end == self._history_times.size:
+            self._make_room()
+        row = self._end
+        self._history_times[row] = at_time
+        self._history_levels[row] = levels
+        self._history_torques[row] = torques
+        self._end = row + 1
 
     def _forget_old_inputs(self) -> None:
         # Keep the newest input that started before (now - longest delay): it is still the one

@@ -261,6 +261,12 @@ class NodeBus:
     key: bytes | None = None
     provenance: bool = False
     control_topics: tuple[str, ...] = ("joint_state", "activation", "stim", "estop", "reference")
+    # lockstep: a publisher waits for room in a full queue (Zenoh's BLOCK) instead of dropping:
+    # a lockstep session keeps no deadline but must lose nothing, and under the normal scheduler
+    # a sender's transmit thread may wait for a CPU longer than WAIT_BEFORE_DROP_US (a
+    # 6000-tick session lost runs of 12 stims on the recorder's link so). A peer that stops
+    # reading holds a put until its lease ends (LEASE_MS): the session has stalled by then anyway
+    lossless: bool = False
     wait_for: tuple[str, ...] = ()
     wait_timeout_s: float = 60.0
     # False: the owner calls `declare_alive` itself, once its hardware is ready (a stimulator
@@ -337,12 +343,11 @@ class NodeBus:
             self._token = self._session.liveliness().declare_token(self.liveliness_key(self.name))
 
     def _declare_publisher(self, topic: str):
+        congestion = zenoh.CongestionControl.BLOCK if self.lossless else zenoh.CongestionControl.DROP
         if topic in self.control_topics:
-            return self._session.declare_publisher(
-                f"{self.namespace}/{topic}", congestion_control=zenoh.CongestionControl.DROP,
-                priority=zenoh.Priority.REAL_TIME, express=True)
-        return self._session.declare_publisher(f"{self.namespace}/{topic}",
-                                               congestion_control=zenoh.CongestionControl.DROP)
+            return self._session.declare_publisher(f"{self.namespace}/{topic}", congestion_control=congestion,
+                                                   priority=zenoh.Priority.REAL_TIME, express=True)
+        return self._session.declare_publisher(f"{self.namespace}/{topic}", congestion_control=congestion)
 
     def __exit__(self, *exc) -> None:
         if self._token is not None:

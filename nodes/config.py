@@ -189,6 +189,16 @@ class SessionConfig:
         return 1.0 / self.rate_hz
 
     @property
+    def loop_priority(self) -> int:
+        """The SCHED_FIFO priority the loop's nodes ask for: `realtime_priority` in realtime, 0
+        (the normal scheduler) in lockstep, which keeps no deadline. There SCHED_FIFO would only
+        take the CPUs from everything else: the plant running ahead of its answers keeps all
+        three nodes busy (fesloop.nodes.plant), and on this 2-core machine a SCHED_FIFO lockstep
+        session starved what ran beside it under the normal scheduler (an emulated RehaStim 2
+        answered 3 of 400 updates; a test's own subscriber heard the loop 0.1 s late)."""
+        return self.realtime_priority if self.mode == "realtime" else 0
+
+    @property
     def ticks(self) -> int:
         return int(round(self.duration_s * self.rate_hz))
 

@@ -147,9 +147,9 @@ def launch(config_path: str | Path, *, progress=say, live: bool = False) -> Laun
         result.interrupted = True
         stop_requested.set()
 
-    if config.realtime_priority and not realtime_permitted(config.realtime_priority):
-        progress(f"  scheduling: SCHED_FIFO priority {config.realtime_priority} is not permitted here (it needs root "
-                 f"or `ulimit -r` >= {config.realtime_priority}): the nodes run under the normal scheduler; "
+    if config.loop_priority and not realtime_permitted(config.loop_priority):
+        progress(f"  scheduling: SCHED_FIFO priority {config.loop_priority} is not permitted here (it needs root "
+                 f"or `ulimit -r` >= {config.loop_priority}): the nodes run under the normal scheduler; "
                  "realtime_priority = 0 in the config asks for that and silences this line")
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     processes: dict[str, subprocess.Popen] = {}

@@ -143,7 +143,8 @@ class LoopNode:
                        waits_on=self.answers, wake_period_s=self.wake_period_s, serves=self.ports.serves,
                        wait_for=peers_of(self.name, config.recorder.enabled),
                        wait_timeout_s=config.plant.start_timeout_s, alive_on_enter=False,
-                       signs=self.signs, key=session_key(), provenance=self.provenance)
+                       signs=self.signs, key=session_key(), provenance=self.provenance,
+                       lossless=config.mode == "lockstep")
 
     def activate(self, bus: NodeBus) -> None:
         """The session is open and the peers reached: the loop starts next."""
@@ -186,7 +187,7 @@ def run_node(node_class: type[LoopNode], config: SessionConfig) -> int:
     # before our liveliness token tells the plant to start: a full collection takes 20-60 ms
     freeze_startup_heap()
     # SCHED_FIFO once built, and before the Zenoh session: its threads inherit it
-    node.realtime_priority = schedule_loop(config.realtime_priority)
+    node.realtime_priority = schedule_loop(config.loop_priority)
     with node.bus_for(config) as bus:
         node.activate(bus)
         bus.declare_alive()  # only now: activate may open a device the plant must not start without

@@ -3,7 +3,9 @@
 `run_offline(config)` composes the three steps the nodes host (`fesloop.nodes.steps`) in the
 order of one lockstep tick: the plant's joint state k, the controller's answer at
 t_k = k / rate_hz, the stimulator's delivery of it, which the plant holds over [t_k, t_k+1).
-A lockstep session runs exactly these calls, one per node, so it records these joint states.
+A lockstep session runs exactly these calls, one per node, so it records these joint states;
+its plant answers and advances in another order (ahead of the answers by the muscles' delay),
+which gives the same states bit for bit (`fesloop.nodes.steps`).
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ def run_offline(config: SessionConfig, ticks: int | None = None) -> OfflineResul
         commanded[tick] = [getattr(activation, muscle) for muscle in MUSCLES]
         delivered[tick] = [getattr(stimulation, muscle).level for muscle in MUSCLES]
         if tick < ticks:
-            state = plant.update(stimulation)
+            plant.answer(tick, stimulation)
+            state = plant.advance()
     return OfflineResult(time=np.arange(ticks + 1) * dt, measured=measured, reference=references,
                          commanded=commanded, delivered=delivered)

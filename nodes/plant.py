@@ -4,10 +4,16 @@ Hosts a `PlantStep`. Reads ``stim``; publishes ``joint_state`` every tick and ``
 1 Hz and at the end. Tick k is the state at t_k = k / rate_hz; the stimulation answering tick k
 is held over [t_k, t_k+1) (zero-order hold), so both clock modes integrate the same loop:
 
-- ``lockstep``: after publishing tick k the plant waits for the stimulation answering k (up to
-  stim_timeout_ms; a timeout is a *missed* answer and the last stimulation is held), then
-  integrates. Deterministic; equal to `fesloop.nodes.offline.run_offline`, which calls the same
-  step.
+- ``lockstep``: after publishing tick k the plant waits for the stimulation answering tick
+  k - L (up to stim_timeout_ms after that tick's state went out; a timeout is a *missed*
+  answer, zero from that tick on), then integrates. L is the step's `lookahead_ticks`: the whole
+  periods within the shortest muscle delay (30 ms at 100 Hz: L = 2), the answers that tick k+1's
+  state cannot depend on yet; each answer is still held from its own tick on, so the result is
+  the one of waiting for k (`fesloop.nodes.steps`), while the controller and the stimulator
+  work on the ticks in between (all three busy at once: lockstep runs under the normal
+  scheduler, `SessionConfig.loop_priority`). Deterministic; equal to
+  `fesloop.nodes.offline.run_offline`, which calls the same step in order. At the end the plant
+  waits for the answers still out.
 - ``realtime``: a fixed-rate loop on the wall clock. At the deadline of tick k+1 it integrates
   [t_k, t_k+1) with the latest stimulation received; if the answer to k is not there yet it is
   *late* (counted, never waited for). An answer that never arrives at all is *missed*.
@@ -16,11 +22,11 @@ The stimulator lost (killed, frozen, cut off): the plant holds a stimulation for
 ``stim_timeout_ms`` without a newer one, then applies zero on every channel, as a stimulator
 device does when its own watchdog sees no update in time (a RehaStim 2: about 1.2 s). In
 realtime the age is wall time since the last stimulation arrived; in lockstep a missed answer
-means the plant waited exactly that long, so the same rule gives zero for that tick (the
-stimulation it cannot confirm is not assumed to go on). Counted: ``stim_timeouts`` (times a
-held stimulation was dropped) and ``stim_timeout_tick`` (the tick of the last one). In lockstep
-the session then crawls at one tick per stim_timeout_ms; `fesloop run` notices the lost node
-and ends it (`fesloop.nodes.launcher`).
+means the plant waited that long since the tick's state went out, so the same rule gives zero
+from that tick on (the stimulation it cannot confirm is not assumed to go on). Counted:
+``stim_timeouts`` (times a held stimulation was dropped) and ``stim_timeout_tick`` (the tick
+of the last one). In lockstep the session then crawls at L + 1 ticks per stim_timeout_ms;
+`fesloop run` notices the lost node and ends it (`fesloop.nodes.launcher`).
 
 The 1 Hz diagnostics carry the last second's period, latency and tick-deviation statistics; the
 last message (counters.final = 1) carries the whole session's counts and the state-to-stimulation
@@ -82,6 +88,7 @@ class PlantNode(LoopNode):
         self.deviation_ns = array("q")
         self._interval_start = (0, 0, 0)  # where this interval's latencies, deviations and periods begin
         self.period_ns_target = int(round(1e9 / config.rate_hz))
+        self.finished = False  # the loop reached the session's last tick
         self.spin_ns = SPIN_NS
 
     # --- messages ---------------------------------------------------------------------------
@@ -107,15 +114,32 @@ class PlantNode(LoopNode):
             self.answered[stim.tick] = 1
             self.answered_count += 1
             self.latencies_ns.append(inbound.receive_monotonic_ns - self.sent_ns[stim.tick])
-        self.step.hold(stim)
+        if self.lockstep:
+            self.step.answer(stim.tick, stim)
+        else:
+            self.step.hold(stim)
         self.stim_received_ns = inbound.receive_monotonic_ns
         return stim
 
-    def drop_stimulation(self) -> None:
-        """No stimulation for stim_timeout_ms: zero from this tick on (see the module docstring)."""
-        if self.step.release():
+    def drop_stimulation(self, tick: int | None = None) -> None:
+        """No stimulation for stim_timeout_ms: zero from `tick` on (lockstep: the tick whose
+        answer did not come), from this tick on in realtime (see the module docstring)."""
+        if self.step.give_up(tick) if self.lockstep else self.step.release():
             self.stim_timeouts += 1
-            self.stim_timeout_tick = self.step.tick
+            self.stim_timeout_tick = self.step.tick if tick is None else tick
+
+    def await_answer(self, tick: int) -> None:
+        """Lockstep: take stimulations until `tick` and the ticks before it are answered, giving
+        up on each (missed) once stim_timeout_ms have passed since its state went out."""
+        step = self.step
+        while not step.answered(tick):
+            deadline_ns = self.sent_ns[step.next_unanswered] + self.stim_timeout_ns
+            inbound = self.bus.receive(max(0.0, (deadline_ns - time.monotonic_ns()) / 1e9))
+            if inbound is None:
+                self.missed += 1
+                self.drop_stimulation(step.next_unanswered)
+            else:
+                self.take(inbound)
 
     def diagnostics(self, final: bool = False) -> Diagnostics:
         counters = {"ticks": self.ticks_published, "answered": self.answered_count, "final": int(final),
@@ -153,17 +177,13 @@ class PlantNode(LoopNode):
     def update(self) -> bool:
         tick = self.step.tick
         if tick == self.config.ticks:
+            self.finished = True
             return False
         if self.lockstep:
-            deadline = time.monotonic() + self.config.plant.stim_timeout_ms / 1e3
-            while not self.answered[tick]:
-                inbound = self.bus.receive(deadline - time.monotonic())
-                if inbound is None:
-                    self.missed += 1
-                    self.drop_stimulation()
-                    break
-                self.take(inbound)
-            self.publish_state(self.step.update(None))  # the levels held are the answer's
+            needed = tick - self.step.lookahead_ticks  # the newest answer the next state depends on
+            if needed >= 0:
+                self.await_answer(needed)
+            self.publish_state(self.step.advance())
             return True
         target_ns = self.start_ns + (tick + 1) * self.period_ns_target
         self._wait_until(target_ns, answer=tick)
@@ -177,6 +197,9 @@ class PlantNode(LoopNode):
         return True
 
     def deactivate(self) -> None:
+        if self.lockstep and self.finished:
+            # the answers still out (all but the last state's, which the loop never waits for)
+            self.await_answer(self.ticks_published - 2)
         self.elapsed_s = time.perf_counter() - self.started
         if not self.lockstep:
             # answers to the last ticks may still be on their way: give them one period to count

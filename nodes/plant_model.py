@@ -56,6 +56,24 @@ class Plant:
         self._previous = (hip, knee)
         return JointSample(hip, knee, hip_velocity, knee_velocity)
 
+    @property
+    def time_s(self) -> float:
+        """The leg's time now, s (the start of the period `advance` would simulate next)."""
+        return self.leg.time
+
+    @property
+    def min_delay_s(self) -> float:
+        """The shortest activation delay of the leg's muscles, s."""
+        return self.leg.min_delay
+
     def advance(self, levels) -> None:
         """Hold the stimulation levels (MUSCLES order, [0, 1]) for one period."""
         self._state = self.leg.advance(levels, self.period_s)
+
+    def hold(self, at_time_s: float, levels) -> None:
+        """The stimulation levels from `at_time_s` on, given late (`LegSimulator.hold`)."""
+        self.leg.hold(at_time_s, levels)
+
+    def advance_held(self) -> None:
+        """One period on the levels given so far (`LegSimulator.advance_held`)."""
+        self._state = self.leg.advance_held(self.period_s)

@@ -16,11 +16,13 @@ most samples found waiting at one look, at most `BATCH`), ``flushes`` and ``real
 the stimulation and the reference it also records the leg for Foxglove's 3D panel (`scene_taps`).
 
 Scheduling, whatever it was started with (a SCHED_FIFO parent hands its policy down): it
-receives one SCHED_FIFO priority below the loop's nodes (``realtime_priority`` - 1, where
-permitted: its Zenoh threads, so that senders never wait for a recorder that fell behind and
-the loop's nodes preempt it) and writes under the normal scheduler (its loop: decoding,
-compressing and writing a chunk take a CPU for milliseconds, which must never be the loop's,
-nor count toward Linux's real-time throttling). What it receives waits in its channel
+receives at SCHED_FIFO ``realtime_priority`` - 1, where permitted (its Zenoh threads, so that
+senders never wait for a recorder that fell behind), and writes under the normal scheduler (its
+loop: decoding, compressing and writing a chunk take a CPU for milliseconds, which must never
+be the loop's, nor count toward Linux's real-time throttling). In realtime that is one priority
+below the loop's nodes, which preempt it; in lockstep, whose nodes run under the normal
+scheduler, above them: a loop that keeps no deadline can wait, the recording must keep up with
+it, and the receive threads only queue what arrives. What it receives waits in its channel
 (`BATCH_CAPACITY` samples) until the writer gets a CPU.
 
 Stopping (SIGINT/SIGTERM, or `stop` set by an in-process caller) loses nothing that reached

@@ -6,17 +6,25 @@ same code: a node (`fesloop.nodes.node`) hosts one step and moves its messages o
 setting `seq` and `stamp_ns` as it publishes (a step leaves both 0); `run_offline` calls the
 three in a row. One tick k (t_k = k / rate_hz)::
 
-    PlantStep.update(stimulation k-1) -> joint_state k         (PlantStep.start() -> joint_state 0)
+    PlantStep.answer(k - 1, stimulation k-1); PlantStep.advance() -> joint_state k
+                                                               (PlantStep.start() -> joint_state 0)
     ControllerStep.update(joint_state k) -> activation k, reference k
     StimulatorStep.update(activation k, t_k) -> stimulation k, status (when it changed)
 
 The plant holds stimulation k over [t_k, t_k+1) (zero-order hold) and then measures k+1.
+A muscle sees its level only after its delay (20-50 ms in the paper), so joint_state k+1 does
+not depend on the stimulations answering the last `lookahead_ticks` states: a lockstep plant
+advances as soon as the answer to tick k - lookahead_ticks has come, exactly as if it had waited
+for k (`LegSimulator.hold`), and the three nodes work on different ticks at once. This is the
+lookahead of conservative parallel simulation (Chandy and Misra), here the electromechanical
+delay. `update(stimulation)` holds whatever came last (realtime: the wall clock decides).
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections import deque
 
 import numpy as np
 
@@ -29,12 +37,27 @@ from fesloop.msgs.types import (Activation, Channel, ControllerSwap, EStop, Join
 from fesloop.nodes.command_gate import MALFORMED, CommandGate
 from fesloop.nodes.config import SessionConfig, build_controller, build_stimulator
 
-__all__ = ["PlantStep", "ControllerStep", "StimulatorStep", "MALFORMED"]
+__all__ = ["PlantStep", "ControllerStep", "StimulatorStep", "MALFORMED", "lookahead_ticks"]
+
+LOOKAHEAD_MARGIN_S = 2e-9  # > LegSimulator's LATE_MARGIN_S: tick times are sums of periods, not exact multiples
+
+
+def lookahead_ticks(min_delay_s: float, period_s: float) -> int:
+    """How many of the newest ticks' stimulations the next joint state does not depend on:
+    the whole periods within the shortest muscle delay, strictly (a level that would reach a
+    muscle exactly at the period's end counts as needed)."""
+    return max(0, math.ceil((min_delay_s - LOOKAHEAD_MARGIN_S) / period_s) - 1)
 
 
 
 class PlantStep:
-    """The leg and its goniometer (`Plant`): stimulation in, the next joint state out."""
+    """The leg and its goniometer (`Plant`): stimulation in, the next joint state out.
+
+    Two ways to give it stimulation. `answer(tick, stimulation)` then `advance()` (lockstep and
+    the offline loop): the stimulation answering joint_state `tick` is held from t_tick on, and
+    `advance` needs the answers up to tick - lookahead_ticks only (see the module docstring).
+    `update(stimulation)` (realtime): hold whatever came last over the next period.
+    """
 
     def __init__(self, config: SessionConfig):
         # here, not at the top: the stimulator and the controller host import this module too,
@@ -48,6 +71,12 @@ class PlantStep:
                            quantisation_deg=settings.quantisation_deg, seed=settings.seed)
         self.tick = 0
         self.levels = np.zeros(len(MUSCLES))  # held stimulation levels, MUSCLES order, [0, 1]
+        self.lookahead_ticks = lookahead_ticks(self.plant.min_delay_s, config.period_s)
+        # answer/advance: the first tick not answered yet, the start times (leg time, s) of it
+        # and of the ticks after it, and answers that came before an earlier tick's
+        self.next_unanswered = 0
+        self._tick_times = deque([self.plant.time_s])
+        self._early: dict[int, np.ndarray] = {}
 
     def start(self) -> JointState:
         """Tick 0's joint state."""
@@ -55,7 +84,7 @@ class PlantStep:
 
     def hold(self, stimulation: Stimulation) -> None:
         """Hold `stimulation`'s levels from the next `update` on."""
-        self.levels = np.array([getattr(stimulation, muscle).level for muscle in MUSCLES])
+        self.levels = _levels_of(stimulation)
 
     def release(self) -> bool:
         """Zero on every channel from the next `update` on, as a stimulator device does when its
@@ -71,6 +100,46 @@ class PlantStep:
             self.hold(stimulation)
         self.plant.advance(self.levels)
         self.tick += 1
+        # what came last is held: every earlier tick counts as answered
+        self.next_unanswered = self.tick
+        self._tick_times.clear()
+        self._tick_times.append(self.plant.time_s)
+        return self._measure()
+
+    def answer(self, tick: int, stimulation: Stimulation | None) -> bool:
+        """The stimulation answering joint_state `tick`, held from t_tick on; None: none came in
+        time, zero from t_tick on (as a stimulator device's own watchdog does). Only the first
+        answer to a tick counts: True if this one was taken (False: that tick is answered already,
+        or not published yet)."""
+        if not self.next_unanswered <= tick <= self.tick or tick in self._early:
+            return False
+        self._early[tick] = np.zeros(len(MUSCLES)) if stimulation is None else _levels_of(stimulation)
+        while self.next_unanswered in self._early:
+            levels = self._early.pop(self.next_unanswered)
+            self.plant.hold(self._tick_times.popleft(), levels)
+            self.levels = levels
+            self.next_unanswered += 1
+        return True
+
+    def give_up(self, tick: int) -> bool:
+        """No answer to `tick` came in time: `answer(tick, None)`. True if anything was held
+        before (False: already zero)."""
+        held = bool(self.levels.any())
+        self.answer(tick, None)
+        return held
+
+    def answered(self, tick: int) -> bool:
+        """True once `tick` and every tick before it are answered (`answer`)."""
+        return tick < self.next_unanswered
+
+    def advance(self) -> JointState:
+        """One period on the answers given so far (`answer`), which must reach tick -
+        lookahead_ticks; returns the next tick's joint state."""
+        if not self.answered(self.tick - self.lookahead_ticks):
+            raise RuntimeError(f"PlantStep.advance: tick {self.tick - self.lookahead_ticks} is not answered yet")
+        self.plant.advance_held()
+        self.tick += 1
+        self._tick_times.append(self.plant.time_s)
         return self._measure()
 
     def _measure(self) -> JointState:
@@ -78,6 +147,10 @@ class PlantStep:
         return JointState(seq=0, stamp_ns=0, tick=self.tick,
                           hip=Joint(angle=sample.hip_angle, velocity=sample.hip_velocity),
                           knee=Joint(angle=sample.knee_angle, velocity=sample.knee_velocity))
+
+
+def _levels_of(stimulation: Stimulation) -> np.ndarray:
+    return np.array([getattr(stimulation, muscle).level for muscle in MUSCLES])
 
 
 def _finite_terms(terms: dict) -> dict[str, float]:

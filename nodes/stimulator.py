@@ -27,9 +27,11 @@ The watchdog's clock: in ``realtime`` the wall clock (monotonic), as on a person
 session runs as fast as the bus allows and may stall for longer than watchdog_ms on a busy
 machine without anything being wrong, and a wall-clock watchdog tripping there would make the
 session differ from its offline twin. In lockstep the plant publishes tick k+1 only once the
-stimulation answering k has arrived (or its stim_timeout_ms has passed), so an activation for
-tick k says the session is at tick k: while activations come, they are the clock (one at most
-a tick ahead of the newest tick known is believed). The watchdog still trips in lockstep when
+stimulation answering k - L has arrived (or its stim_timeout_ms has passed; L, its lookahead,
+is 0-2 ticks at 100 Hz), so an activation for tick k says the session is at tick k to k + L:
+while activations come, they are the clock (one at most a tick ahead of the newest tick known
+is believed; the clock lags the plant by at most L ticks, which a watchdog counting session
+time errs on the safe side of). The watchdog still trips in lockstep when
 the session advances watchdog_ms without a valid activation: when no activation has moved the
 clock for half the plant's stim_timeout_ms of wall time, before the plant can move on without
 an answer, or when one claimed an unbelievable tick, the node starts consulting ``joint_state``
@@ -113,11 +115,11 @@ class StimulatorNode(LoopNode):
         self.session_tick = max(self.session_tick, state.tick)
 
     def _clock_from(self, activation: Activation) -> None:
-        # The plant publishes tick k+1 only after it has the answer to k (or gave up waiting),
-        # so a believable activation is at most one tick ahead of the newest tick known. One
-        # further ahead (a lost activation, or a bad tick) does not move the clock: the joint
-        # states are consulted until an activation agrees with them again. Were any tick
-        # believed, one far ahead would stop the watchdog for that long.
+        # Activations come in tick order, one per joint state: a believable activation is at
+        # most one tick ahead of the newest tick known. One further ahead (a lost activation,
+        # or a bad tick) does not move the clock: the joint states are consulted until an
+        # activation agrees with them again. Were any tick believed, one far ahead would stop
+        # the watchdog for that long.
         if activation.tick <= self.session_tick + 1:
             self.session_tick = max(self.session_tick, activation.tick)
             self.last_clock_wall_s = time.monotonic()

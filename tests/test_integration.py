@@ -208,6 +208,38 @@ def test_leg_simulator_tick_by_tick_equals_simulate(default_subject):
     assert np.ptp(states[:, 1]) > 0.3
 
 
+def test_levels_given_late_within_the_shortest_delay_give_the_same_leg_bit_for_bit(default_subject):
+    """A lockstep plant advances before the newest ticks' levels are known (fesloop.nodes.steps):
+    given later, but before any muscle sees them, they must change nothing at all. Delays not
+    multiples of the tick, the shortest 23.7 ms: each tick's level may come two ticks late. With
+    an effect whose state the levels drive, and levels that change every tick."""
+    s = model_md.with_muscles(default_subject,
+                              hip_flexor={"delay": 0.0237}, hip_extensor={"delay": 0.047},
+                              knee_flexor={"delay": 0.031}, knee_extensor={"delay": 0.0333})
+    s = s.with_effect(EffectConfig("fatigue", (("fatigue_rate", 0.3), ("recovery_time", 10.0), ("floor", 0.3))))
+    period, late_ticks, ticks = 0.01, 2, 300
+    levels = np.random.default_rng(7).uniform(0.0, 1.0, (ticks, 4))
+    start = initial_state(s, hip_angle=0.3, knee_angle=0.2)
+    in_time, late = LegSimulator(s, start), LegSimulator(s, start)
+    times, expected, got = [], [], []
+    for k in range(ticks):
+        times.append(late.time)
+        in_time.hold(in_time.time, levels[k])
+        expected.append(in_time.advance_held(period).to_vector())
+        if k >= late_ticks:  # tick k - 2's levels only now, after ticks k - 1 and k began
+            late.hold(times[k - late_ticks], levels[k - late_ticks])
+        got.append(late.advance_held(period).to_vector())
+    # the levels a muscle sees 23.7 ms on: every tick's levels moved the leg
+    assert np.ptp(np.array(expected)[:, 1]) > 0.1
+    np.testing.assert_array_equal(np.array(got)[:-late_ticks], np.array(expected)[:-late_ticks])
+    # levels from 29 ms ago: the hip flexor (23.7 ms) would have seen them already
+    with pytest.raises(ValueError, match="come too late"):
+        late.hold(times[ticks - late_ticks - 1] + 0.001, levels[0])
+    # and levels go in time order
+    with pytest.raises(ValueError, match="not after the last input"):
+        late.hold(times[ticks - late_ticks - 1], levels[0])
+
+
 def test_trial_csv_columns_reach_the_inputs_they_name(tmp_path):
     """Columns in any order; levels in MUSCLES order, torques as (hip flexion, knee extension),
     velocities from the first row only, missing inputs 0."""

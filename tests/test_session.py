@@ -41,14 +41,20 @@ def test_lockstep_session_equals_the_offline_loop(tmp_path):
     assert [e.data["tick"] for e in states] == list(range(501))
     recorded = np.array([[e.data["hip"]["angle"], e.data["knee"]["angle"]] for e in states])
     offline = run_offline(load_session(config))
-    assert np.max(np.abs(recorded - offline.measured[:, :2])) < 1e-9
+    # bit for bit: the plant ran ahead of its answers by the muscles' delay (fesloop.nodes.plant)
+    np.testing.assert_array_equal(recorded, offline.measured[:, :2])
     # the session moved the knee: equality of two motionless legs would prove nothing
     assert np.ptp(recorded[:, 1]) > np.radians(20)
     assert summary["ticks"] == 501 and summary["missed"] == 0
     assert "tracking RMS" in completed.stdout and summary["recording"] in completed.stdout
-    # the loop's nodes run at the default SCHED_FIFO priority where this machine permits it
-    expected = DEFAULT_REALTIME_PRIORITY if realtime_permitted(DEFAULT_REALTIME_PRIORITY) else 0
-    assert summary["realtime_priority"] == expected
+    # lockstep keeps no deadline: its nodes run under the normal scheduler (SessionConfig.loop_priority)
+    assert summary["realtime_priority"] == 0
+    assert "scheduling: normal (lockstep keeps no deadline" in completed.stdout
+    assert_loop_priority(session, 0)
+
+
+def assert_loop_priority(session, expected: int) -> None:
+    """The controller's and the stimulator's diagnostics say they ran at `expected`."""
     diagnostics = [e.data for e in session.topic("diagnostics") if e.data["node"] in ("controller", "stimulator")]
     assert {d["node"] for d in diagnostics} == {"controller", "stimulator"}
     assert all(d["counters"]["realtime_priority"] == expected for d in diagnostics)
@@ -78,7 +84,7 @@ def test_without_the_privilege_the_loop_runs_normally_and_says_so(tmp_path):
         if shutil.which("setpriv") is None:
             pytest.skip("SCHED_FIFO is permitted here and setpriv, to take the privilege away, is missing")
         prefix = ("setpriv", "--bounding-set=-sys_nice")
-    config = write_config(tmp_path, "unprivileged", mode="lockstep", duration_s=1.0, top="realtime_priority = 20")
+    config = write_config(tmp_path, "unprivileged", mode="realtime", duration_s=1.0, top="realtime_priority = 20")
     summary, completed = run_session(config, tmp_path, prefix=prefix)
     assert "SCHED_FIFO priority 20 is not permitted here" in completed.stdout
     assert "scheduling: normal" in completed.stdout
@@ -101,6 +107,10 @@ def test_realtime_session_records_every_tick_once_in_order(tmp_path):
             assert sequences == list(range(len(sequences))), f"gap or repeat in {topic} from {publisher!r}"
     assert len(session.topic("activation")) >= 500
     assert summary["latency_us"]["p50"] is not None and summary["latency_us"]["p50"] > 0
+    # the loop's nodes run at the default SCHED_FIFO priority where this machine permits it
+    expected = DEFAULT_REALTIME_PRIORITY if realtime_permitted(DEFAULT_REALTIME_PRIORITY) else 0
+    assert summary["realtime_priority"] == expected
+    assert_loop_priority(session, expected)
 
 
 @pytest.mark.bus
