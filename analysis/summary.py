@@ -2,18 +2,21 @@
 
 Everything is computed from the recording, the one source of truth: tracking error from the
 recorded joint states and references (matched by tick), late/missed counts and the
-state-to-stimulation latency from the plant's final diagnostics.
+state-to-stimulation latency from the plant's final diagnostics; the messages that never
+reached the recorder from the gaps in their senders' seq, which the recorder counted
+(`missing_by_seq`, from the recording's ``session_end`` record).
 """
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 
 from fesloop.nodes.scheduling import describe
 
-__all__ = ["session_summary", "unrecorded_summary", "tracking_errors", "format_summary"]
+__all__ = ["session_summary", "unrecorded_summary", "tracking_errors", "missing_by_seq", "format_summary"]
 
 
 def tracking_errors(session) -> dict[str, np.ndarray]:
@@ -26,6 +29,20 @@ def tracking_errors(session) -> dict[str, np.ndarray]:
     for joint in ("hip", "knee"):
         errors[joint] = np.array([states[t][joint]["angle"] - references[t][joint]["angle"] for t in ticks])
     return errors
+
+
+def missing_by_seq(session) -> dict[str, int] | None:
+    """Per topic (relative to the namespace), the messages that never reached the recorder: the
+    gaps in their senders' seq, as the recorder counted them (`fesloop.nodes.recording`). Only
+    topics that lost any; None for a recording without its ``session_end`` record (a recovered
+    file: the recorder never finished it)."""
+    end = session.metadata.get("session_end")
+    if end is None or "topics" not in end:
+        return None
+    prefix = f"{session.namespace}/"
+    counts = {topic[len(prefix):] if topic.startswith(prefix) else topic: int(stats.get("missing", 0))
+              for topic, stats in json.loads(end["topics"]).items()}
+    return {topic: count for topic, count in sorted(counts.items()) if count}
 
 
 def _final_diagnostics(session, node: str):
@@ -60,7 +77,8 @@ def session_summary(session) -> dict:
         "max_deg": {"hip": peak(errors["hip"]), "knee": peak(errors["knee"])},
     }
     summary.update(_loop_figures(final.data if final is not None else {}))
-    summary.update({"stimulator_faults": faults, "recording": str(session.path)})
+    summary.update({"stimulator_faults": faults, "recording": str(session.path),
+                    "missing_by_seq": missing_by_seq(session)})
     return summary
 
 
@@ -113,6 +131,10 @@ def format_summary(summary: dict) -> str:
         lines.append(f"  scheduling: {describe(priority)}{why}")
     if summary["stimulator_faults"]:
         lines.append(f"  stimulator faults: {', '.join(summary['stimulator_faults'])}")
+    missing = summary.get("missing_by_seq")
+    if missing:
+        counts = ", ".join(f"{topic} {count}" for topic, count in missing.items())
+        lines.append(f"  {sum(missing.values())} messages never reached the recorder (gaps in seq): {counts}")
     lines.append(f"  recording: {summary['recording']}" if summary["recording"]
                  else "  recording: none ([recorder] enabled = false; no tracking error without one)")
     return "\n".join(lines)

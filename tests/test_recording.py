@@ -379,6 +379,30 @@ def test_a_file_cut_anywhere_still_reads(tmp_path):
     assert previous == 400  # cut inside the summary: every message is still there
 
 
+def test_the_summary_names_the_messages_that_never_reached_the_recorder(tmp_path):
+    """A realtime publisher drops rather than waits when its link's queue is full: the summary
+    `fesloop run` prints says so, from the seq gaps the recorder counted, per topic."""
+    from fesloop.analysis.summary import format_summary, session_summary
+
+    settings = RecorderSettings(enabled=True, directory=tmp_path, chunk_size_bytes=64 * 1024, flush_s=1.0)
+    with SessionWriter(settings, "gaps", session={"mode": "realtime", "rate_hz": "100"}) as writer:
+        for seq in (0, 1, 2, 5, 6, 9):  # 3, 4, 7 and 8 lost on the way
+            writer.add("leg/joint_state", encode(_joint_state(seq, 1_000 + seq)), 5_000 + seq)
+        for seq in range(6):
+            writer.add("leg/activation", encode(Activation(seq=seq, stamp_ns=2_000 + seq, tick=seq, controller="pid",
+                                                           hip_flexor=0.0, hip_extensor=0.0, knee_flexor=0.0,
+                                                           knee_extensor=0.1)), 6_000 + seq)
+    summary = session_summary(read_session(writer.path))
+    assert summary["missing_by_seq"] == {"joint_state": 4}  # the activations all came
+    assert "  4 messages never reached the recorder (gaps in seq): joint_state 4" in format_summary(summary)
+    # a recording without them says nothing of the kind
+    with SessionWriter(settings, "whole", session={"mode": "realtime", "rate_hz": "100"}) as writer:
+        for seq in range(3):
+            writer.add("leg/joint_state", encode(_joint_state(seq, 1_000 + seq)), 5_000 + seq)
+    whole = session_summary(read_session(writer.path))
+    assert whole["missing_by_seq"] == {} and "never reached" not in format_summary(whole)
+
+
 def test_counts_gaps_per_publisher_and_reads_stamps_cheaply_but_safely(tmp_path):
     settings = RecorderSettings(enabled=True, directory=tmp_path, chunk_size_bytes=64 * 1024, flush_s=1.0)
     period = PeriodStats(mean_us=1.0, p50_us=1.0, p99_us=1.0, max_us=1.0)
