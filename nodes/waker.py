@@ -17,7 +17,11 @@ of a tick: a wait whose time has moved on (the loop took a sample and waits agai
 time) ends the thread's own wait without a publication, and the thread is woken early only
 when a wait asks for an earlier time than the one it sleeps to. Publishing at every period
 and at times a wait no longer wanted cost each node a DELETE, a Zenoh delivery and a wake-up of
-its loop several times a tick (measured: the stimulator at 1 kHz, one every 5 ms).
+its loop several times a tick (measured: the stimulator at 1 kHz, one every 5 ms). Between two
+waits the thread sleeps to the time the last one asked for, not for ever: the next wait, asking
+for a later time as a loop's next wait mostly does, then needs no poke (a thread wake-up and a
+GIL hand-over: in lockstep the stimulator's waker woke 0.31-0.45 times a tick before, 0.17
+after, two interleaved runs each).
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ class Waker:
         self._lock = threading.Lock()
         self._wanted = False  # a poke: wake the loop now
         self._wake_at = _NEVER  # monotonic s: when the loop's current wait wants waking (_NEVER: not waiting)
+        self._last_wake_at = _NEVER  # what the last wait asked for: slept to while the loop is not waiting
         self._sleeps_to = _NEVER  # when the thread's current wait ends (monotonic s; 0 while it is awake)
         self._closed = False
         self._thread = threading.Thread(target=self._run, name=f"waker {key}", daemon=True)
@@ -54,7 +59,7 @@ class Waker:
         """The loop is about to wait: wake it at `wake_at_s` (monotonic s) unless a sample comes
         first. Call before looking at the inbox, so that a poke after that look wakes the wait."""
         with self._lock:
-            self._wake_at = wake_at_s
+            self._wake_at = self._last_wake_at = wake_at_s
             earlier = wake_at_s < self._sleeps_to
         if earlier:
             self._poked.set()  # the thread sleeps to a later time: reschedule it
@@ -73,7 +78,10 @@ class Waker:
         poked, publisher, lock = self._poked, self._publisher, self._lock
         while True:
             with lock:
-                wake_at = self._sleeps_to = self._wake_at
+                wake_at = self._wake_at
+                if wake_at == _NEVER and self._last_wake_at > time.monotonic():
+                    wake_at = self._last_wake_at  # not waiting now: to where the last wait would have ended
+                self._sleeps_to = wake_at
             poked.wait(None if wake_at == _NEVER else max(0.0, wake_at - time.monotonic()))
             with lock:
                 self._sleeps_to = 0.0  # awake: an `arm` from now on is seen at the top, unpoked
