@@ -265,7 +265,9 @@ class NodeBus:
     # a lockstep session keeps no deadline but must lose nothing, and under the normal scheduler
     # a sender's transmit thread may wait for a CPU longer than WAIT_BEFORE_DROP_US (a
     # 6000-tick session lost runs of 12 stims on the recorder's link so). A peer that stops
-    # reading holds a put until its lease ends (LEASE_MS): the session has stalled by then anyway
+    # reading holds a put at most until Zenoh closes that link: its lease (LEASE_MS) when it is
+    # frozen, else Zenoh's block/wait_before_close (5 s by default). A lockstep session has
+    # stalled by then anyway (a frozen recorder, tried: the launcher ended the session in order)
     lossless: bool = False
     wait_for: tuple[str, ...] = ()
     wait_timeout_s: float = 60.0
